@@ -1,0 +1,1 @@
+"""Demonstration datasets: the HDF5 schema, validation, collection and samplers."""
