@@ -70,7 +70,14 @@ class BatchedEnv(ABC):
         self.num_envs = int(num_envs)
         self.rng = np.random.default_rng(seed)
         self.state: dict[str, np.ndarray] = {}
-        self._seeded = seed is not None
+        self.keep_final_frames = False
+        """When True, ``step`` draws each finished copy's last state into ``final_frames`` before the auto-reset."""
+        self.final_frames: dict[int, GridFrame] = {}
+        """Copy index -> frame of its final state, for the copies that finished in the last ``step``."""
+
+    @property
+    def _n_actions_u(self) -> np.ndarray:
+        return self.spec.n_actions.astype(np.uint64)
 
     # --- hooks -----------------------------------------------------------------------------
     @abstractmethod
@@ -107,7 +114,8 @@ class BatchedEnv(ABC):
             raise TeamGailError(f"actions must have shape {expected}, got {actions.shape}.")
         if actions.dtype.kind not in "iu":
             raise TeamGailError(f"actions must be integers, got dtype {actions.dtype}.")
-        if (actions < 0).any() or (actions >= self.spec.n_actions).any():
+        # One comparison catches both ends: negatives wrap to huge unsigned values.
+        if (actions.astype(np.uint64, copy=False) >= self._n_actions_u).any():
             raise TeamGailError(
                 f"actions out of range: each agent's action must lie in [0, n_actions) with "
                 f"n_actions {self.spec.n_actions.tolist()}."
@@ -120,6 +128,9 @@ class BatchedEnv(ABC):
         final_obs = {k: v[done_idx] for k, v in obs.items()}
         episode_length = self.state["t"][done_idx].copy()
         success = terminated[done_idx]
+        if self.keep_final_frames:
+            # Renderers need an episode's last state, which the auto-reset below overwrites (off in training).
+            self.final_frames = {int(e): self.frame(int(e)) for e in done_idx}
         if done_idx.size:
             fresh = self._init_state(done_idx.size)
             for k, v in fresh.items():

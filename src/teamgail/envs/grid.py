@@ -75,3 +75,77 @@ def windows(planes: np.ndarray, cell_idx: np.ndarray, offsets: np.ndarray) -> np
     win = planes[e[..., None], np.arange(planes.shape[1])[None, None, None, :], gather[..., None]]
     # win: [E, K, W², C] -> channel-major [E, K, C, W²]
     return np.ascontiguousarray(win.transpose(0, 1, 3, 2)).reshape(cell_idx.shape[0], cell_idx.shape[1], -1)
+
+
+class GridTables:
+    """Per-cell lookup tables for one (size, vision) so a step is a few gathers (the fast path).
+
+    Cells are flat indices ``c = y * N + x``. Observations are written straight into the output
+    (no padded planes): unit presence through a pairwise cell -> window-position table, whole
+    planes (fires) through a window-cell table with the sentinel cell ``N²`` for outside cells.
+    """
+
+    def __init__(self, size: int, vision: int | None, n_channels: int = 0) -> None:
+        self.size = size
+        self.vision = vision
+        self.n_channels = n_channels
+        n_cells = size * size
+        cells = np.arange(n_cells)
+        xy = np.stack([cells % size, cells // size], axis=-1)
+        target = xy[:, None, :] + DELTA[None, :, :]  # [N², 6, 2]
+        inside = ((target >= 0) & (target < size)).all(-1)
+        # next_cell[c, a]: the cell reached from c by action a; walls make the move a no-op.
+        self.next_cell = np.where(inside, target[..., 1] * size + target[..., 0], cells[:, None])
+        self.xy = xy
+        self.pos = norm_pos(xy, size)  # [N², 2] float32
+        self.w2 = 0 if vision is None else (2 * vision + 1) ** 2
+        if vision is not None:
+            d = np.arange(-vision, vision + 1)
+            wx = xy[:, None, None, 0] + d[None, None, :]
+            wy = xy[:, None, None, 1] + d[None, :, None]
+            ok = ((wx >= 0) & (wx < size) & (wy >= 0) & (wy < size)).reshape(n_cells, -1)
+            # window_cells[c]: cells of c's window row-major (dy outer, dx inner); the sentinel N² marks
+            # outside cells. oob_pattern[c]: 1.0 where c's window leaves the grid.
+            self.window_cells = np.where(ok, (wy * size + wx).reshape(n_cells, -1), n_cells)
+            self.oob_pattern = (~ok).astype(np.float32)
+            # rel_index[a, b]: position of cell b inside the window of an agent at cell a, or -1.
+            rel = np.full((n_cells, n_cells + 1), -1, dtype=np.int64)
+            w = np.broadcast_to(np.arange(ok.shape[1]), ok.shape)
+            rows = np.broadcast_to(cells[:, None], ok.shape)
+            rel[rows[ok], self.window_cells[ok]] = w[ok]
+            self.rel_index = rel[:, :n_cells]
+
+    def observe(
+        self,
+        cells: np.ndarray,
+        entities: dict[int, np.ndarray] | None = None,
+        grids: dict[int, np.ndarray] | None = None,
+        oob_channel: int | None = None,
+    ) -> np.ndarray:
+        """Flat observations float32 [n, K, 2 + C·W²] of agents at ``cells`` [n, K]: pos, then vision channel-major.
+
+        ``entities[ch]`` int [n, M]: cells of units marked in channel ch (negative = absent);
+        ``grids[ch]`` bool [n, N²]: a whole plane for channel ch (e.g. burning cells);
+        ``oob_channel``: the channel that is 1 on window cells outside the grid. Presence is binary.
+        """
+        n, k = cells.shape
+        pos = self.pos[cells]
+        if self.vision is None:
+            return pos
+        w2 = self.w2
+        vision = np.zeros((n, k, self.n_channels, w2), dtype=np.float32)
+        if oob_channel is not None:
+            vision[:, :, oob_channel] = self.oob_pattern[cells]
+        flat = vision.reshape(-1)
+        for ch, ent in (entities or {}).items():
+            # Window index of every (agent, unit) pair, -1 when the unit is outside the agent's window.
+            rel = self.rel_index[cells[:, :, None], ent[:, None, :]]
+            if (ent < 0).any():
+                rel = np.where(ent[:, None, :] >= 0, rel, -1)
+            hit = rel >= 0
+            rows = np.arange(n * k).reshape(n, k, 1) * (self.n_channels * w2) + ch * w2
+            flat[(rows + rel)[hit]] = 1.0
+        for ch, plane in (grids or {}).items():
+            padded = np.concatenate([plane, np.zeros((n, 1), dtype=bool)], axis=1)
+            vision[:, :, ch] = padded[np.arange(n)[:, None, None], self.window_cells[cells]]
+        return np.concatenate([pos, vision.reshape(n, k, -1)], axis=-1)

@@ -29,39 +29,37 @@ class PredatorPreyConfig:
 
 
 class PredatorPrey(BatchedEnv):
-    """E copies of Predator-Prey; state: ``pred [E, P, 2]``, ``prey [E, 2]``, ``t [E]``."""
+    """E copies of Predator-Prey; state: flat cells ``pred [E, P]`` and ``prey [E]`` (c = y·N + x), ``t [E]``."""
 
     def __init__(self, config: PredatorPreyConfig, num_envs: int = 1, seed: int | None = None, env_id: str = "pp"):
         super().__init__(num_envs, seed)
         self.config = config
         predator = AgentClass("predator", config.n_predators, 5, config.vision, CHANNELS)
         self.spec = TeamSpec(env_id, (predator,), config.size, config.max_steps)
-        self._offsets = grid.window_offsets(config.size, config.vision)
+        self.tables = grid.GridTables(config.size, config.vision, len(CHANNELS))
 
     def _init_state(self, n: int) -> dict[str, np.ndarray]:
-        cells = grid.distinct_cells(self.rng, n, self.config.size, self.config.n_predators + 1)
+        # Agents and prey on distinct uniform cells (ENVS.md §1, initialisation).
+        cells = np.argsort(self.rng.random((n, self.config.size**2)), axis=1)[:, : self.config.n_predators + 1]
         return {"pred": cells[:, :-1].copy(), "prey": cells[:, -1].copy(), "t": np.zeros(n, dtype=np.int64)}
 
     def _transition(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         s = self.state
-        # A predator already on the prey is frozen; reward 0 on the prey, -0.05 elsewhere (ENVS.md §2.1).
-        frozen = (s["pred"] == s["prey"][:, None]).all(-1)
-        s["pred"] = grid.move(s["pred"], actions, self.config.size, frozen)
-        on_prey = (s["pred"] == s["prey"][:, None]).all(-1)
-        reward = np.where(on_prey, np.float32(0.0), STEP_PENALTY).astype(np.float32)
+        prey = s["prey"][:, None]
+        # A predator already on the prey is frozen (its action ignored); reward 0 on the prey, -0.05 elsewhere.
+        moved = self.tables.next_cell[s["pred"], actions]
+        s["pred"] = np.where(s["pred"] == prey, s["pred"], moved)
+        on_prey = s["pred"] == prey
+        reward = np.where(on_prey, np.float32(0.0), STEP_PENALTY)
         return reward, on_prey.all(-1)
 
     def _observe(self, idx: np.ndarray | None = None) -> Obs:
-        s = self.state if idx is None else {k: v[idx] for k, v in self.state.items()}
-        size, v = self.config.size, self.config.vision
-        planes = grid.padded_planes(len(s["t"]), len(CHANNELS), size, v, oob_channel=2)
-        pred_idx = grid.planes_index(s["pred"], size, v)
-        grid.mark(planes, 0, pred_idx)
-        grid.mark(planes, 1, grid.planes_index(s["prey"][:, None], size, v))
-        vision = grid.windows(planes, pred_idx, self._offsets)
-        return {"predator": np.concatenate([grid.norm_pos(s["pred"], size), vision], axis=-1)}
+        pred = self.state["pred"] if idx is None else self.state["pred"][idx]
+        prey = self.state["prey"] if idx is None else self.state["prey"][idx]
+        return {"predator": self.tables.observe(pred, {0: pred, 1: prey[:, None]}, oob_channel=2)}
 
     def frame(self, e: int = 0) -> GridFrame:
-        s = self.state
-        agents = [("predator", int(x), int(y)) for x, y in s["pred"][e]]
-        return GridFrame(self.config.size, agents, {"prey": [tuple(int(c) for c in s["prey"][e])]}, int(s["t"][e]))
+        xy = self.tables.xy
+        agents = [("predator", int(xy[c, 0]), int(xy[c, 1])) for c in self.state["pred"][e]]
+        prey = xy[self.state["prey"][e]]
+        return GridFrame(self.config.size, agents, {"prey": [(int(prey[0]), int(prey[1]))]}, int(self.state["t"][e]))

@@ -1,0 +1,1 @@
+"""Experiments: building runs from configs, running and resuming them, showcases and sweeps."""
