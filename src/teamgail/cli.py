@@ -32,7 +32,9 @@ def expert(env_id: EnvId, episodes: int = 2000, seed: int = 0, num_envs: int = 6
     _positive(episodes=episodes, num_envs=num_envs)
     stats = evaluate_expert(env_id, episodes, seed, num_envs=num_envs, progress=True)
     mean, std = THESIS_TABLE2[env_id]
-    print(f"{env_id}: expert {stats.mean:.3f} ± {stats.std:.3f} over {len(stats.lengths)} episodes (sem {stats.sem:.3f})")
+    print(
+        f"{env_id}: expert {stats.mean:.3f} ± {stats.std:.3f} over {len(stats.lengths)} episodes (sem {stats.sem:.3f})"
+    )
     print(f"{env_id}: thesis Table 2 {mean:.3f} ± {std:.3f}; mean off by {100 * (stats.mean / mean - 1):+.1f}%")
 
 
@@ -65,7 +67,9 @@ def demos(
     data = collect_demonstrations(env_id, steps, seed, num_envs=num_envs, progress=True, **overrides)
     path = save_demonstrations(out, data, force=force)
     n_ep = len(data.episode_lengths)
-    print(f"wrote {path}: {n_ep} episodes, {int(data.episode_lengths.sum())} steps, mean length {data.episode_lengths.mean():.3f}")
+    print(
+        f"wrote {path}: {n_ep} episodes, {int(data.episode_lengths.sum())} steps, mean length {data.episode_lengths.mean():.3f}"
+    )
 
 
 def inspect(file: Annotated[Path, tyro.conf.Positional]) -> None:

@@ -1,4 +1,4 @@
-"""FireCommander, grid version (ENVS.md §4.1): sighted perception agents find spreading fires; blind action agents put them out.
+"""FireCommander, grid version (ENVS.md §4.1): perception agents find spreading fires, action agents put them out.
 
 Coordinates (ENVS.md §1): x is the column, y the row. Agents sit on flat cells ``c = y·N + x``;
 grids such as ``burning`` and ``spread_rate`` are indexed ``[e, y, x]`` (row, column). A fire
@@ -135,9 +135,7 @@ class FireCommander(BatchedEnv):
         reward = np.concatenate([perc_reward, act_reward], axis=1).astype(np.float32)
         return reward, terminated
 
-    def _extinguish(
-        self, act: np.ndarray, pressed: np.ndarray, burning: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
+    def _extinguish(self, act: np.ndarray, pressed: np.ndarray, burning: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Apply the water drops in place; return (agent got a front bonus [E, A], front put out [E, F]).
 
         act: [E, A] cells; pressed: [E, A] bool (action 5); burning: [E, N²] bool view, edited in place.

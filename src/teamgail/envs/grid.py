@@ -98,6 +98,7 @@ class GridTables:
         self.next_cell = np.where(inside, target[..., 1] * size + target[..., 0], cells[:, None])
         self.xy = xy
         self.pos = norm_pos(xy, size)  # [N², 2] float32
+        self._bases: dict[tuple[int, int, int], np.ndarray] = {}
         self.w2 = 0 if vision is None else (2 * vision + 1) ** 2
         if vision is not None:
             d = np.arange(-vision, vision + 1)
@@ -114,6 +115,7 @@ class GridTables:
             rows = np.broadcast_to(cells[:, None], ok.shape)
             rel[rows[ok], self.window_cells[ok]] = w[ok]
             self.rel_index = rel[:, :n_cells]
+            self._rel_flat = np.ascontiguousarray(self.rel_index).reshape(-1)
 
     def observe(
         self,
@@ -129,23 +131,37 @@ class GridTables:
         ``oob_channel``: the channel that is 1 on window cells outside the grid. Presence is binary.
         """
         n, k = cells.shape
-        pos = self.pos[cells]
         if self.vision is None:
-            return pos
-        w2 = self.w2
-        vision = np.zeros((n, k, self.n_channels, w2), dtype=np.float32)
-        if oob_channel is not None:
-            vision[:, :, oob_channel] = self.oob_pattern[cells]
-        flat = vision.reshape(-1)
+            return np.take(self.pos, cells, axis=0)
+        w2, n_cells = self.w2, self.size * self.size
+        width = 2 + self.n_channels * w2
+        out = np.zeros((n, k, width), dtype=np.float32)
+        out[:, :, :2] = np.take(self.pos, cells, axis=0)
+        if oob_channel is not None and self.vision > 0:
+            out[:, :, 2 + oob_channel * w2 : 2 + (oob_channel + 1) * w2] = np.take(self.oob_pattern, cells, axis=0)
+        flat = out.reshape(-1)
+        # Pair tables are computed copy-axis-last ([K, M, n]) so numpy's inner loops run over the long
+        # copy axis (several times faster than broadcasting over tiny agent axes).
+        cells_t = np.ascontiguousarray(cells.T)
+        base = self._pair_base(n, k, width)
         for ch, ent in (entities or {}).items():
+            ent_t = np.ascontiguousarray(ent.T)  # [M, n]
             # Window index of every (agent, unit) pair, -1 when the unit is outside the agent's window.
-            rel = self.rel_index[cells[:, :, None], ent[:, None, :]]
-            if (ent < 0).any():
-                rel = np.where(ent[:, None, :] >= 0, rel, -1)
+            rel = self._rel_flat.take(cells_t[:, None, :] * n_cells + ent_t[None, :, :])  # [K, M, n]
+            if (ent_t < 0).any():
+                rel = np.where(ent_t[None] >= 0, rel, -1)
             hit = rel >= 0
-            rows = np.arange(n * k).reshape(n, k, 1) * (self.n_channels * w2) + ch * w2
-            flat[(rows + rel)[hit]] = 1.0
+            flat[(base + (ch * w2) + rel)[hit]] = 1.0
         for ch, plane in (grids or {}).items():
             padded = np.concatenate([plane, np.zeros((n, 1), dtype=bool)], axis=1)
-            vision[:, :, ch] = padded[np.arange(n)[:, None, None], self.window_cells[cells]]
-        return np.concatenate([pos, vision.reshape(n, k, -1)], axis=-1)
+            out[:, :, 2 + ch * w2 : 2 + (ch + 1) * w2] = padded[np.arange(n)[:, None, None], self.window_cells[cells]]
+        return out
+
+    def _pair_base(self, n: int, k: int, width: int) -> np.ndarray:
+        """Flat offset of the vision block of agent k in copy e of an [n, K, width] array, laid out [K, 1, n]."""
+        key = (n, k, width)
+        cached = self._bases.get(key)
+        if cached is None:
+            cached = (np.arange(n)[None, None, :] * k + np.arange(k)[:, None, None]) * width + 2
+            self._bases = {key: cached}  # keep one: the common case is a fixed batch size
+        return cached

@@ -33,7 +33,8 @@ class PredatorCaptureConfig:
 
 
 class PredatorCapture(BatchedEnv):
-    """E copies of PCP; state: ``pred [E, P, 2]``, ``cap [E, C, 2]``, ``captured [E, C]``, ``prey [E, 2]``, ``t [E]``."""
+    """E copies of PCP; state: flat cells ``pred [E, P]``, ``cap [E, C]``, ``prey [E]`` (c = y·N + x),
+    ``captured [E, C]`` bool, ``t [E]``."""
 
     def __init__(
         self, config: PredatorCaptureConfig, num_envs: int = 1, seed: int | None = None, env_id: str = "pcp"
@@ -43,12 +44,12 @@ class PredatorCapture(BatchedEnv):
         predator = AgentClass("predator", config.n_predators, 5, config.vision, CHANNELS)
         capture = AgentClass("capture", config.n_capture, 6, None)
         self.spec = TeamSpec(env_id, (predator, capture), config.size, config.max_steps)
-        self._offsets = grid.window_offsets(config.size, config.vision)
+        self.tables = grid.GridTables(config.size, config.vision, len(CHANNELS))
 
     def _init_state(self, n: int) -> dict[str, np.ndarray]:
         p, c = self.config.n_predators, self.config.n_capture
-        # Every agent and the prey start on distinct cells (ENVS.md §1, initialisation).
-        cells = grid.distinct_cells(self.rng, n, self.config.size, p + c + 1)
+        # Every agent and the prey start on distinct uniform cells (ENVS.md §1, initialisation).
+        cells = np.argsort(self.rng.random((n, self.config.size**2)), axis=1)[:, : p + c + 1]
         return {
             "pred": cells[:, :p].copy(),
             "cap": cells[:, p : p + c].copy(),
@@ -58,25 +59,24 @@ class PredatorCapture(BatchedEnv):
         }
 
     def _transition(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        s, size, p = self.state, self.config.size, self.config.n_predators
+        s, p = self.state, self.config.n_predators
         prey = s["prey"][:, None]
         pred_act, cap_act = actions[:, :p], actions[:, p:]
+        next_cell = self.tables.next_cell
 
-        # Predators follow the PP rule: frozen once on the prey, 0 reward there, -0.05 elsewhere (ENVS.md §3.1 step 2).
-        pred_frozen = (s["pred"] == prey).all(-1)
-        s["pred"] = grid.move(s["pred"], pred_act, size, pred_frozen)
-        pred_on = (s["pred"] == prey).all(-1)
+        # Predators follow the PP rule: frozen once on the prey, 0 there, -0.05 elsewhere (ENVS.md §3.1 step 2).
+        s["pred"] = np.where(s["pred"] == prey, s["pred"], next_cell[s["pred"], pred_act])
+        pred_on = s["pred"] == prey
         pred_reward = np.where(pred_on, np.float32(0.0), STEP_PENALTY)
 
-        # Capture agents (step 3): one on the prey is frozen whatever it does; pressing 5 there captures.
-        # Capture (action 5) elsewhere moves nowhere, so it is a no-op; arriving gives no reward change.
-        cap_on = (s["cap"] == prey).all(-1)
+        # Capture agents (step 3): one on the prey is frozen whatever it does, and pressing 5 there captures.
+        # Action 5 elsewhere moves nowhere (a no-op); arriving on the prey changes no reward.
+        cap_on = s["cap"] == prey
         newly = cap_on & ~s["captured"] & (cap_act == CAPTURE)
-        was_captured = s["captured"].copy()
-        s["captured"] = s["captured"] | newly
-        s["cap"] = grid.move(s["cap"], cap_act, size, cap_on)
-        cap_reward = np.where(was_captured & cap_on, np.float32(0.0), STEP_PENALTY)
+        cap_reward = np.where(cap_on & s["captured"], np.float32(0.0), STEP_PENALTY)
         cap_reward = np.where(newly, CAPTURE_REWARD, cap_reward)
+        s["captured"] = s["captured"] | newly
+        s["cap"] = np.where(cap_on, s["cap"], next_cell[s["cap"], cap_act])
 
         reward = np.concatenate([pred_reward, cap_reward], axis=1).astype(np.float32)
         # Done when every capture agent has captured and every predator stands on the prey.
@@ -84,24 +84,20 @@ class PredatorCapture(BatchedEnv):
         return reward, terminated
 
     def _observe(self, idx: np.ndarray | None = None) -> Obs:
-        s = self.state if idx is None else {k: v[idx] for k, v in self.state.items()}
-        size, v = self.config.size, self.config.vision
-        planes = grid.padded_planes(len(s["t"]), len(CHANNELS), size, v, oob_channel=3)
-        pred_idx = grid.planes_index(s["pred"], size, v)
-        grid.mark(planes, 0, pred_idx)
-        grid.mark(planes, 1, grid.planes_index(s["cap"], size, v))
-        grid.mark(planes, 2, grid.planes_index(s["prey"][:, None], size, v))
-        vision = grid.windows(planes, pred_idx, self._offsets)
+        pick = (lambda a: a) if idx is None else (lambda a: a[idx])
+        pred, cap, prey = pick(self.state["pred"]), pick(self.state["cap"]), pick(self.state["prey"])
+        entities = {0: pred, 1: cap, 2: prey[:, None]}
         return {
-            "predator": np.concatenate([grid.norm_pos(s["pred"], size), vision], axis=-1),
+            "predator": self.tables.observe(pred, entities, oob_channel=3),
             # Blind capture agents observe only their own normalised position (ENVS.md §3.1).
-            "capture": grid.norm_pos(s["cap"], size),
+            "capture": self.tables.pos[cap],
         }
 
     def frame(self, e: int = 0) -> GridFrame:
-        s = self.state
-        agents = [("predator", int(x), int(y)) for x, y in s["pred"][e]]
-        agents += [("capture", int(x), int(y)) for x, y in s["cap"][e]]
-        captured = [(int(x), int(y)) for (x, y), done in zip(s["cap"][e], s["captured"][e]) if done]
-        targets = {"prey": [tuple(int(c) for c in s["prey"][e])], "captured": captured}
+        xy, s = self.tables.xy, self.state
+        agents = [("predator", int(xy[c, 0]), int(xy[c, 1])) for c in s["pred"][e]]
+        agents += [("capture", int(xy[c, 0]), int(xy[c, 1])) for c in s["cap"][e]]
+        captured = [(int(xy[c, 0]), int(xy[c, 1])) for c, done in zip(s["cap"][e], s["captured"][e]) if done]
+        prey = xy[s["prey"][e]]
+        targets = {"prey": [(int(prey[0]), int(prey[1]))], "captured": captured}
         return GridFrame(self.config.size, agents, targets, int(s["t"][e]))

@@ -1,0 +1,232 @@
+"""Drawing grid frames: ansi text, numpy RGB images, atomic GIF files and recording one episode of a batched env."""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+from pathlib import Path
+from typing import Protocol
+
+import imageio.v3 as iio
+import numpy as np
+from PIL import Image, ImageDraw
+
+from teamgail.envs.base import BatchedEnv, GridFrame, Obs
+from teamgail.errors import TeamGailError
+
+# Symbols and colours of the classes and target kinds the thesis envs use; unknown names get fallbacks.
+CLASS_SYMBOLS = {"predator": "P", "capture": "C", "perception": "S", "action": "F"}
+TARGET_SYMBOLS = {"prey": "*", "captured": "x", "fire": "#", "front": "~"}
+_FALLBACK_TARGET_SYMBOLS = "+@%&=o"
+CLASS_COLOURS = {
+    "predator": (40, 90, 220),
+    "capture": (230, 120, 20),
+    "perception": (20, 170, 190),
+    "action": (150, 40, 180),
+}
+TARGET_COLOURS = {
+    "prey": (90, 200, 90),
+    "captured": (120, 120, 120),
+    "fire": (225, 50, 40),
+    "front": (250, 210, 60),
+}
+_FALLBACK_COLOURS = ((200, 60, 140), (110, 80, 40), (60, 60, 200), (0, 130, 90), (180, 180, 0))
+BACKGROUND = (245, 245, 245)
+GRID_LINE = (190, 190, 190)
+HEADER = 14
+"""Height in pixels of the strip above the grid that shows the step count."""
+
+
+class Controller(Protocol):
+    """The part of ``experts.base.TeamController`` that ``record_episode`` uses (envs never import experts)."""
+
+    num_envs: int
+
+    def reset(self, idx: np.ndarray) -> None: ...
+
+    def act(self, obs: Obs) -> np.ndarray: ...
+
+
+def _symbols(names: list[str], known: dict[str, str], fallback: str) -> dict[str, str]:
+    """A distinct one-character symbol per name: the known one, else a letter of the name, else a fallback."""
+    out: dict[str, str] = {}
+    used = set(known.values())
+    for name in names:
+        if name in known:
+            out[name] = known[name]
+            continue
+        options = [c for c in name.upper() + fallback if c.strip() and c not in used]
+        out[name] = options[0] if options else "?"
+        used.add(out[name])
+    return out
+
+
+def _class_order(frame: GridFrame) -> list[str]:
+    """Agent class names in order of first appearance (the canonical order)."""
+    return list(dict.fromkeys(c for c, _, _ in frame.agents))
+
+
+def _check_in_grid(frame: GridFrame) -> None:
+    """Raise when an agent or target lies outside the N x N grid (a bug in the env, not silently clipped)."""
+    cells = [(x, y) for _, x, y in frame.agents] + [c for cs in frame.targets.values() for c in cs]
+    bad = [c for c in cells if not (0 <= c[0] < frame.size and 0 <= c[1] < frame.size)]
+    if bad:
+        raise TeamGailError(f"frame has cells outside the {frame.size}x{frame.size} grid: {bad[:3]}.")
+
+
+def render_ansi(frame: GridFrame) -> str:
+    """The frame as text: a header with t, N rows of cells, then a legend of the symbols used.
+
+    Each cell lists its target symbols, then one symbol per agent class present followed by the
+    count when more than one agent of that class shares the cell (``*P3`` = three predators on
+    the prey); empty cells are ``.``. Cells are padded to a common width so columns line up.
+    """
+    _check_in_grid(frame)
+    classes = _class_order(frame)
+    csym = _symbols(classes, CLASS_SYMBOLS, "ABDEGHIJKLMNOQRTUVWYZ")
+    tsym = _symbols(list(frame.targets), TARGET_SYMBOLS, _FALLBACK_TARGET_SYMBOLS)
+    cells = [["" for _ in range(frame.size)] for _ in range(frame.size)]
+    for kind, coords in frame.targets.items():
+        for x, y in set(coords):
+            cells[y][x] += tsym[kind]
+    counts: dict[tuple[int, int, str], int] = {}
+    for c, x, y in frame.agents:
+        counts[(x, y, c)] = counts.get((x, y, c), 0) + 1
+    for c in classes:  # class order keeps a mixed cell's symbols in canonical order
+        for (x, y, cc), k in counts.items():
+            if cc == c:
+                cells[y][x] += csym[c] + (str(k) if k > 1 else "")
+    width = max(1, max(len(s) for row in cells for s in row))
+    lines = [f"t={frame.t}"]
+    lines += [" ".join((s or ".").ljust(width) for s in row).rstrip() for row in cells]
+    legend = [f"{csym[c]}={c}" for c in classes] + [f"{tsym[k]}={k}" for k in frame.targets]
+    lines.append("  ".join(legend))
+    return "\n".join(lines) + "\n"
+
+
+def _colour_map(names: list[str], known: dict[str, tuple[int, int, int]], skip: int = 0) -> dict[str, np.ndarray]:
+    """An RGB colour per name: the known one, else the fallback palette in order of appearance."""
+    out: dict[str, np.ndarray] = {}
+    k = skip
+    for name in names:
+        if name in known:
+            out[name] = np.array(known[name], dtype=np.uint8)
+        else:
+            out[name] = np.array(_FALLBACK_COLOURS[k % len(_FALLBACK_COLOURS)], dtype=np.uint8)
+            k += 1
+    return out
+
+
+def _disc(img: np.ndarray, cx: float, cy: float, r: float, colour: np.ndarray) -> None:
+    """Fill a disc of radius r centred at pixel (cx, cy), with a dark rim so touching discs stay separate."""
+    h, w = img.shape[:2]
+    y0, y1 = max(0, int(cy - r - 1)), min(h, int(cy + r + 2))
+    x0, x1 = max(0, int(cx - r - 1)), min(w, int(cx + r + 2))
+    yy, xx = np.mgrid[y0:y1, x0:x1]
+    d2 = (xx + 0.5 - cx) ** 2 + (yy + 0.5 - cy) ** 2
+    patch = img[y0:y1, x0:x1]
+    patch[d2 <= r * r] = (colour * 0.55).astype(np.uint8)
+    inner = max(r - max(1.0, r * 0.18), 0.5)
+    patch[d2 <= inner * inner] = colour
+
+
+def render_rgb(frame: GridFrame, cell: int = 24, show_t: bool = True) -> np.ndarray:
+    """The frame as an image, uint8 [H, W, 3] with W = N·cell + 1 and H = W (+ HEADER when ``show_t``).
+
+    Targets fill their cells, each later kind as a smaller nested square so overlaps stay
+    visible (e.g. a front on a fire); agents are discs in their class colour, packed into a
+    ceil(sqrt(k)) x ceil(sqrt(k)) sub-grid when k agents share a cell.
+    """
+    if cell < 4:
+        raise TeamGailError(f"cell must be at least 4 pixels, got {cell}.")
+    _check_in_grid(frame)
+    n = frame.size
+    side = n * cell + 1
+    img = np.empty((side, side, 3), dtype=np.uint8)
+    img[:] = BACKGROUND
+    tcol = _colour_map(list(frame.targets), TARGET_COLOURS)
+    for layer, (kind, coords) in enumerate(frame.targets.items()):
+        inset = 1 + min(layer * max(1, cell // 8), cell // 3)
+        for x, y in set(coords):
+            img[y * cell + inset : (y + 1) * cell + 1 - inset, x * cell + inset : (x + 1) * cell + 1 - inset] = tcol[
+                kind
+            ]
+    img[::cell, :] = GRID_LINE
+    img[:, ::cell] = GRID_LINE
+    classes = _class_order(frame)
+    ccol = _colour_map(classes, CLASS_COLOURS, skip=sum(k not in TARGET_COLOURS for k in frame.targets))
+    by_cell: dict[tuple[int, int], list[str]] = {}
+    for c, x, y in frame.agents:
+        by_cell.setdefault((x, y), []).append(c)
+    for (x, y), members in by_cell.items():
+        k = math.ceil(math.sqrt(len(members)))
+        sub = (cell - 2) / k
+        for j, c in enumerate(members):
+            cx = x * cell + 1 + sub * (j % k + 0.5)
+            cy = y * cell + 1 + sub * (j // k + 0.5)
+            _disc(img, cx, cy, max(sub * 0.34, 1.0), ccol[c])
+    if not show_t:
+        return img
+    header = Image.new("RGB", (side, HEADER), BACKGROUND)
+    ImageDraw.Draw(header).text((2, 1), f"t={frame.t}", fill=(0, 0, 0))
+    return np.concatenate([np.asarray(header, dtype=np.uint8), img], axis=0)
+
+
+def write_gif(frames: list[np.ndarray], path: str | os.PathLike[str], fps: int = 4) -> Path:
+    """Write RGB frames uint8 [H, W, 3] (all one size) as a looping GIF, atomically; returns the path.
+
+    Note: the GIF encoder merges identical consecutive frames into one longer frame; frames from
+    ``render_rgb`` with ``show_t`` always differ.
+    """
+    if not frames:
+        raise TeamGailError("write_gif needs at least one frame.")
+    shapes = {np.shape(f) for f in frames}
+    if len(shapes) != 1 or len(next(iter(shapes))) != 3 or next(iter(shapes))[2] != 3:
+        raise TeamGailError(f"write_gif needs frames of one shape [H, W, 3], got shapes {sorted(shapes)}.")
+    if fps < 1:
+        raise TeamGailError(f"fps must be a positive integer, got {fps}.")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    stack = np.stack([np.asarray(f, dtype=np.uint8) for f in frames])
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp.gif")
+    os.close(fd)
+    try:
+        iio.imwrite(tmp, stack, extension=".gif", duration=1000 / fps, loop=0)
+        os.replace(tmp, path)  # readers never see a half-written file
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def record_episode(
+    env: BatchedEnv, controller: Controller, seed: int, max_frames: int | None = None
+) -> list[GridFrame]:
+    """Frames of one episode of copy 0, from the initial state to the final one (before the auto-reset).
+
+    ``env.reset(seed)`` starts every copy; the controller acts for all E copies (other copies just
+    run along). At most ``max_frames`` frames are kept when given (the recording then stops early).
+    """
+    if controller.num_envs != env.num_envs:
+        raise TeamGailError(f"controller is built for {controller.num_envs} copies but the env has {env.num_envs}.")
+    if max_frames is not None and max_frames < 1:
+        raise TeamGailError(f"max_frames must be a positive integer, got {max_frames}.")
+    limit = max_frames if max_frames is not None else env.spec.max_steps + 1
+    previous = env.keep_final_frames
+    env.keep_final_frames = True
+    try:
+        obs = env.reset(seed)
+        controller.reset(np.arange(env.num_envs))
+        frames = [env.frame(0)]
+        while len(frames) < limit:
+            res = env.step(controller.act(obs))
+            if 0 in env.final_frames:
+                frames.append(env.final_frames[0])
+                break
+            frames.append(env.frame(0))
+            controller.reset(res.done_idx)
+            obs = res.obs
+    finally:
+        env.keep_final_frames = previous
+    return frames

@@ -1,0 +1,114 @@
+"""Run a team controller over batched copies for a fixed number of episodes and summarise the episode lengths."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from teamgail.envs.base import BatchedEnv
+from teamgail.envs.registry import make_env
+from teamgail.errors import TeamGailError
+from teamgail.experts.base import TeamController
+
+
+@dataclass(frozen=True)
+class EpisodeStats:
+    """Finished episodes of one evaluation, in the order they finished."""
+
+    lengths: np.ndarray
+    """int64 [M]: steps per episode (the thesis' metric, capped episodes included)."""
+    success: np.ndarray
+    """bool [M]: whether each episode terminated rather than being truncated at the horizon."""
+
+    @property
+    def episodes(self) -> int:
+        """Number of episodes M."""
+        return int(self.lengths.size)
+
+    @property
+    def mean(self) -> float:
+        """Mean episode length."""
+        return float(self.lengths.mean())
+
+    @property
+    def std(self) -> float:
+        """Across-episode standard deviation of the length (population form, as Table 2 reports it)."""
+        return float(self.lengths.std())
+
+    @property
+    def sem(self) -> float:
+        """Standard error of the mean length (sample std / sqrt(M))."""
+        if self.episodes < 2:
+            return float("nan")
+        return float(self.lengths.std(ddof=1) / np.sqrt(self.episodes))
+
+    @property
+    def success_rate(self) -> float:
+        """Fraction of episodes that terminated before the horizon."""
+        return float(self.success.mean())
+
+    def __str__(self) -> str:
+        return (
+            f"{self.mean:.3f} ± {self.std:.3f} (sem {self.sem:.3f}, {self.episodes} episodes, "
+            f"success {self.success_rate:.3f})"
+        )
+
+
+def episode_quota(episodes: int, num_envs: int) -> np.ndarray:
+    """Episodes each copy runs, as even as possible: int [E] summing to ``episodes``."""
+    base, extra = divmod(episodes, num_envs)
+    return base + (np.arange(num_envs) < extra)
+
+
+def run_episodes(
+    env: BatchedEnv, controller: TeamController, episodes: int, seed: int, progress: bool = False
+) -> EpisodeStats:
+    """Run the control loop until ``episodes`` fresh episodes have finished.
+
+    Each copy runs a fixed quota of consecutive episodes from ``env.reset(seed)`` (``episode_quota``)
+    and whatever it plays after its quota is discarded. Taking "the first M episodes to finish" instead
+    would favour short episodes, because long ones are still running when the count is reached.
+    """
+    if episodes < 1:
+        raise TeamGailError(f"episodes must be at least 1, got {episodes}.")
+    if controller.num_envs != env.num_envs:
+        raise TeamGailError(f"controller has {controller.num_envs} copies but the env has {env.num_envs}.")
+    quota = episode_quota(episodes, env.num_envs)
+    done_count = np.zeros(env.num_envs, dtype=np.int64)
+    lengths: list[np.ndarray] = []
+    success: list[np.ndarray] = []
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=episodes, unit="ep", desc=env.spec.env_id)
+    obs = env.reset(seed)
+    controller.reset(np.arange(env.num_envs))
+    while (done_count < quota).any():
+        res = env.step(controller.act(obs))
+        controller.reset(res.done_idx)
+        obs = res.obs
+        keep = done_count[res.done_idx] < quota[res.done_idx]
+        done_count[res.done_idx] += 1
+        lengths.append(res.episode_length[keep])
+        success.append(res.success[keep])
+        if bar is not None:
+            bar.update(int(keep.sum()))
+    if bar is not None:
+        bar.close()
+    return EpisodeStats(np.concatenate(lengths).astype(np.int64), np.concatenate(success).astype(bool))
+
+
+def evaluate_expert(
+    env_id: str, episodes: int, seed: int, num_envs: int = 64, progress: bool = False
+) -> EpisodeStats:
+    """Episode statistics of the expert of ``env_id`` over ``episodes`` episodes (registry horizons)."""
+    from teamgail.experts.registry import make_expert
+
+    num_envs = max(1, min(num_envs, episodes))
+    env = make_env(env_id, num_envs, seed)
+    # The controller's stream is independent of the env's: both derive from ``seed``.
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 1]))
+    controller = make_expert(env_id, num_envs, rng, spec=env.spec)
+    return run_episodes(env, controller, episodes, seed, progress)

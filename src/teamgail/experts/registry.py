@@ -1,0 +1,63 @@
+"""Expert heuristics by env id: ``make_expert`` builds the team controller of a setting; Table 2 of the thesis."""
+
+from __future__ import annotations
+
+import importlib
+
+import numpy as np
+
+from teamgail.envs.registry import check_env_id, env_ids, make_env
+from teamgail.errors import TeamGailError
+from teamgail.experts.base import TeamController
+from teamgail.spaces import TeamSpec
+
+# Family by id prefix -> (module, class). Imported lazily so that a family whose file is missing
+# (or slow to import) only fails when it is asked for.
+FAMILIES: dict[str, tuple[str, str]] = {
+    "pp": ("teamgail.experts.predator_prey", "PredatorPreyExpert"),
+    "pcp": ("teamgail.experts.predator_capture", "PredatorCaptureExpert"),
+    "fc": ("teamgail.experts.fire_commander", "FireCommanderExpert"),
+}
+
+THESIS_TABLE2: dict[str, tuple[float, float]] = {
+    "pp-5x5": (8.573, 2.175),
+    "pp-10x10": (12.221, 3.017),
+    "pp-20x20": (24.915, 5.512),
+    "pcp-5x5": (9.677, 2.628),
+    "pcp-10x10": (14.763, 3.858),
+    "pcp-20x20": (27.701, 6.617),
+    "fc-5x5": (14.439, 8.712),
+    "fc-10x10": (16.160, 8.247),
+    "fc-20x20": (24.213, 13.721),
+}
+"""Thesis Appendix B Table 2: expert episode length (mean, std) per env id (ENVS.md §5.1)."""
+
+
+def _family(env_id: str) -> tuple[str, str]:
+    prefix = env_id.split("-", 1)[0]
+    if prefix not in FAMILIES:
+        raise TeamGailError(f"no expert for env id {env_id!r}; known ids: {', '.join(expert_names())}.")
+    return FAMILIES[prefix]
+
+
+def expert_names() -> tuple[str, ...]:
+    """The env ids that have an expert heuristic (every registered id of a known family)."""
+    return tuple(e for e in env_ids() if e.split("-", 1)[0] in FAMILIES)
+
+
+def make_expert(
+    env_id: str, num_envs: int, rng: np.random.Generator, spec: TeamSpec | None = None
+) -> TeamController:
+    """The expert team controller of ``env_id`` for E = ``num_envs`` copies.
+
+    ``spec`` is the env's TeamSpec; when None it is read from a fresh single-copy env of ``env_id``.
+    """
+    module, cls = _family(env_id)
+    check_env_id(env_id)
+    if spec is None:
+        spec = make_env(env_id, 1).spec
+    try:
+        expert_cls = getattr(importlib.import_module(module), cls)
+    except (ImportError, AttributeError) as exc:
+        raise TeamGailError(f"the expert for {env_id!r} ({module}.{cls}) is not available: {exc}.") from exc
+    return expert_cls(spec, num_envs, rng)

@@ -1,0 +1,218 @@
+"""The recurrent team policy: per-class encoder → GRU → communication → per-class head, whole team per step (§4.1).
+
+Agent i of class c: ``x_i = ReLU(W_enc^c o_i)``, ``h_i = GRU^c(x_i, h_i)``, message ``m_i = h_i``
+(or ``P^c h_i`` with ``message_dim`` set), ``z = comm(h, m)`` (see ``teamgail.nn.comm``), logits
+``= W_head^c z_i``. Agents are always in the canonical order of the TeamSpec (never shuffled).
+
+Logits format: one padded tensor ``[..., N, A_max]``. Entries ``a >= n_actions`` of an agent's
+class hold ``MASK_FILL`` (a large *finite* negative), so they get probability exactly 0 while
+``log_softmax`` and ``p · log p`` stay finite (0 · -1e9 = 0, whereas 0 · -inf is NaN).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import NamedTuple
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from teamgail.nn.comm import make_comm
+from teamgail.spaces import TeamSpec
+
+MASK_FILL = -1e9
+"""Logit of the actions an agent's class does not have."""
+
+
+class StepOut(NamedTuple):
+    """Output of ``TeamPolicy.step`` for one whole-team time step."""
+
+    logits: Tensor
+    """[B, N, A_max], padded with MASK_FILL."""
+    h: Tensor
+    """[B, N, H] new GRU states."""
+    messages: Tensor
+    """[B, N, M] messages sent (and consumed) in this step."""
+
+
+class UnrollOut(NamedTuple):
+    """Output of ``TeamPolicy.unroll`` over a segment of L whole-team steps."""
+
+    logits: Tensor
+    """[L, B, N, A_max], padded with MASK_FILL."""
+    messages: Tensor
+    """[L, B, N, M]."""
+    h_last: Tensor
+    """[B, N, H] GRU states after the last step."""
+
+
+def init_parameters(module: nn.Module, generator: torch.Generator) -> None:
+    """Re-draw every parameter of ``module`` from ``generator`` (PyTorch's default schemes, no global RNG)."""
+    for sub in module.modules():
+        if isinstance(sub, nn.Linear):
+            bound = 1.0 / math.sqrt(sub.in_features)
+            nn.init.uniform_(sub.weight, -bound, bound, generator=generator)
+            if sub.bias is not None:
+                nn.init.uniform_(sub.bias, -bound, bound, generator=generator)
+        elif isinstance(sub, nn.GRUCell):
+            bound = 1.0 / math.sqrt(sub.hidden_size)
+            for p in sub.parameters():
+                nn.init.uniform_(p, -bound, bound, generator=generator)
+        elif isinstance(sub, nn.MultiheadAttention):
+            for name, p in sub.named_parameters(recurse=False):
+                if name.endswith("weight"):
+                    nn.init.xavier_uniform_(p, generator=generator)
+                else:
+                    nn.init.zeros_(p)
+        elif isinstance(sub, nn.LayerNorm):
+            nn.init.ones_(sub.weight)
+            nn.init.zeros_(sub.bias)
+        elif any(True for _ in sub.parameters(recurse=False)):
+            raise TypeError(f"init_parameters does not know how to initialise {type(sub).__name__}.")
+
+
+def sample_actions(logits: Tensor, generator: torch.Generator) -> Tensor:
+    """Actions drawn from Categorical(logits) by Gumbel-max with an explicit generator: [..., A] -> long [...]."""
+    u = torch.rand(logits.shape, generator=generator, dtype=logits.dtype).clamp_(min=1e-20)
+    return (logits - torch.log(-torch.log(u))).argmax(dim=-1)
+
+
+def log_probs(logits: Tensor, actions: Tensor) -> Tensor:
+    """log π(a): logits [..., A], actions long [...] -> [...]."""
+    return F.log_softmax(logits, dim=-1).gather(-1, actions.unsqueeze(-1)).squeeze(-1)
+
+
+def entropy(logits: Tensor) -> Tensor:
+    """Entropy of Categorical(logits): [..., A] -> [...] (padded actions contribute exactly 0)."""
+    logp = F.log_softmax(logits, dim=-1)
+    return -(logp.exp() * logp).sum(-1)
+
+
+class _ClassNet(nn.Module):
+    """One parameter set: encoder, GRU cell, optional message projection and action head."""
+
+    def __init__(self, obs_dim: int, hidden: int, message_dim: int | None, head_in: int, n_actions: int) -> None:
+        super().__init__()
+        self.enc = nn.Linear(obs_dim, hidden)
+        self.gru = nn.GRUCell(hidden, hidden)
+        self.proj = None if message_dim is None else nn.Linear(hidden, message_dim)
+        self.head = nn.Linear(head_in, n_actions)
+
+
+def _encode(net: _ClassNet, o: Tensor) -> Tensor:
+    return torch.relu(net.enc(o))
+
+
+def _recur(net: _ClassNet, x: Tensor, h: Tensor) -> Tensor:
+    # GRUCell wants 2-D input: fold the batch (and, when shared, the class's agents) into one axis.
+    return net.gru(x.reshape(-1, x.shape[-1]), h.reshape(-1, h.shape[-1])).reshape(h.shape)
+
+
+def _message(net: _ClassNet, h: Tensor) -> Tensor:
+    return h if net.proj is None else net.proj(h)
+
+
+def _head(net: _ClassNet, z: Tensor) -> Tensor:
+    return net.head(z)
+
+
+class _ClassGroup(nn.Module):
+    """The networks of one agent class: one shared parameter set, or one per agent (``share=False``)."""
+
+    def __init__(self, count: int, share: bool, make: Callable[[], _ClassNet]) -> None:
+        super().__init__()
+        self.sets = nn.ModuleList([make() for _ in range(1 if share else count)])
+
+    def map(self, fn: Callable[..., Tensor], *xs: Tensor) -> Tensor:
+        """Apply ``fn(net, *xs)`` to tensors [..., N_c, D]: one call for the class when shared, else per agent."""
+        if len(self.sets) == 1:
+            return fn(self.sets[0], *xs)
+        return torch.stack([fn(net, *(x[..., k, :] for x in xs)) for k, net in enumerate(self.sets)], dim=-2)
+
+
+class TeamPolicy(nn.Module):
+    """Decentralised recurrent policies of a heterogeneous team with a differentiable comm channel."""
+
+    def __init__(
+        self,
+        spec: TeamSpec,
+        hidden: int = 64,
+        comm: str = "concat",
+        message_dim: int | None = None,
+        share_within_class: bool = True,
+        generator: torch.Generator | None = None,
+    ) -> None:
+        """``comm``: none | concat | attention; ``message_dim`` None sends ``m_i = h_i`` (M = H);
+        ``generator`` re-draws the initial parameters from it (deterministic runs without the global RNG)."""
+        super().__init__()
+        self.spec = spec
+        self.hidden = hidden
+        self.comm_mode = comm
+        self.message_dim = hidden if message_dim is None else message_dim
+        self.n_actions_max = int(max(c.n_actions for c in spec.classes))
+        self.comm = make_comm(comm, spec.n_agents, hidden, self.message_dim)
+        head_in = self.comm.out_dim
+        self.groups = nn.ModuleDict(
+            {
+                c.name: _ClassGroup(
+                    c.count,
+                    share_within_class,
+                    lambda c=c: _ClassNet(c.obs_dim, hidden, message_dim, head_in, c.n_actions),
+                )
+                for c in spec.classes
+            }
+        )
+        self._slices = [spec.class_slices[c.name] for c in spec.classes]
+        if generator is not None:
+            init_parameters(self, generator)
+
+    def initial_state(self, batch: int) -> Tensor:
+        """Zero GRU states h [B, N, H]."""
+        return torch.zeros(batch, self.spec.n_agents, self.hidden)
+
+    def _readout(self, h: Tensor) -> tuple[Tensor, Tensor]:
+        """Messages, comm and heads of whole-team states h [..., N, H] -> (logits [..., N, A_max], m [..., N, M])."""
+        groups = list(self.groups.values())
+        m = torch.cat([g.map(_message, h[..., sl, :]) for g, sl in zip(groups, self._slices)], dim=-2)
+        z = self.comm(h, m)
+        logits = []
+        for g, sl, c in zip(groups, self._slices, self.spec.classes):
+            lc = g.map(_head, z[..., sl, :])
+            if c.n_actions < self.n_actions_max:
+                lc = F.pad(lc, (0, self.n_actions_max - c.n_actions), value=MASK_FILL)
+            logits.append(lc)
+        return torch.cat(logits, dim=-2), m
+
+    def step(self, obs: dict[str, Tensor], h: Tensor, reset: Tensor) -> StepOut:
+        """One whole-team step: obs {class: [B, N_c, O_c]}, h [B, N, H], reset bool [B] (h zeroed first)."""
+        h = h * (~reset).to(h.dtype)[:, None, None]
+        new = [
+            g.map(_recur, g.map(_encode, obs[name]), h[:, sl])
+            for (name, g), sl in zip(self.groups.items(), self._slices)
+        ]
+        h_new = torch.cat(new, dim=1)
+        logits, m = self._readout(h_new)
+        return StepOut(logits, h_new, m)
+
+    def unroll(self, obs_seq: dict[str, Tensor], h0: Tensor, starts: Tensor) -> UnrollOut:
+        """L steps from h0 [B, N, H]: obs_seq {class: [L, B, N_c, O_c]}, starts bool [L, B] (h zeroed there).
+
+        Equal to L calls of ``step``; the encoders and the readout run once over all L steps
+        because only the GRU is sequential.
+        """
+        groups = list(self.groups.values())
+        xs = [g.map(_encode, obs_seq[name]) for name, g in self.groups.items()]
+        hs = [h0[:, sl] for sl in self._slices]
+        keep = (~starts).to(h0.dtype)[:, :, None, None]
+        any_start = starts.any(dim=1).tolist()
+        outs: list[list[Tensor]] = [[] for _ in groups]
+        for t in range(starts.shape[0]):
+            for k, g in enumerate(groups):
+                hk = hs[k] * keep[t] if any_start[t] else hs[k]
+                hs[k] = g.map(_recur, xs[k][t], hk)
+                outs[k].append(hs[k])
+        h_seq = torch.cat([torch.stack(o) for o in outs], dim=2)  # [L, B, N, H]
+        logits, m = self._readout(h_seq)
+        return UnrollOut(logits, m, torch.cat(hs, dim=1))

@@ -1,0 +1,61 @@
+"""CLI errors: user mistakes exit 2 with one line on stderr and no traceback."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+
+def run_cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
+    """Run ``teamgail ARGS`` in a fresh interpreter."""
+    return subprocess.run(
+        [sys.executable, "-m", "teamgail.cli", *args], capture_output=True, text=True, cwd=cwd, timeout=120
+    )
+
+
+def assert_one_line_error(proc: subprocess.CompletedProcess[str], *needles: str) -> None:
+    """Exit 2, no traceback, a single 'teamgail: error:' line naming the problem."""
+    assert proc.returncode == 2, proc.stderr
+    assert "Traceback" not in proc.stderr
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("teamgail: error:"), proc.stderr
+    for needle in needles:
+        assert needle in lines[0], lines[0]
+
+
+def test_unknown_env_id() -> None:
+    assert_one_line_error(run_cli("expert", "pp-7x7", "--episodes", "5"), "unknown env id", "pp-7x7")
+
+
+def test_non_positive_sizes() -> None:
+    assert_one_line_error(run_cli("expert", "pp-5x5", "--episodes", "0"), "--episodes")
+    assert_one_line_error(run_cli("demos", "pp-5x5", "--out", "x.h5", "--steps", "-3"), "--steps")
+
+
+def test_existing_output_needs_force(tmp_path: Path) -> None:
+    out = tmp_path / "d.h5"
+    out.write_bytes(b"keep me")
+    assert_one_line_error(run_cli("demos", "pp-5x5", "--out", str(out), "--steps", "10"), "--force")
+    assert out.read_bytes() == b"keep me"
+
+
+def test_directory_as_output(tmp_path: Path) -> None:
+    assert_one_line_error(run_cli("demos", "pp-5x5", "--out", str(tmp_path), "--steps", "10"), "directory")
+
+
+@pytest.mark.parametrize("content", [None, b"not an hdf5 file", b""])
+def test_inspect_bad_files(tmp_path: Path, content: bytes | None) -> None:
+    path = tmp_path / "bad.h5"
+    if content is not None:
+        path.write_bytes(content)
+    assert_one_line_error(run_cli("inspect", str(path)), str(path.name))
+
+
+def test_help_documents_every_command() -> None:
+    proc = run_cli("--help")
+    assert proc.returncode == 0
+    for cmd in ("envs", "expert", "demos", "inspect", "gif", "quickstart"):
+        assert cmd in proc.stdout

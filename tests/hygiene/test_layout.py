@@ -1,0 +1,80 @@
+"""Hygiene: module size, one-line module docstrings, and imports that point down only (DESIGN.md)."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+SRC = Path(__file__).resolve().parents[2] / "src" / "teamgail"
+MODULES = sorted(SRC.rglob("*.py"))
+
+# Package layers from bottom to top (DESIGN.md "Imports point down only"); a module may import
+# its own layer or a lower one. Top-level modules not listed are shared leaves.
+LAYERS = {
+    "errors": 0,
+    "spaces": 0,
+    "envs": 1,
+    "nn": 1,
+    "experts": 2,
+    "data": 2,
+    "discriminators": 2,
+    "algos": 3,
+    "experiment": 4,
+    "analysis": 4,
+    "cli": 5,
+}
+
+
+def _layer(module: str) -> int | None:
+    parts = module.split(".")
+    return LAYERS.get(parts[1]) if len(parts) > 1 and parts[0] == "teamgail" else None
+
+
+def _imports(path: Path) -> set[str]:
+    tree = ast.parse(path.read_text())
+    out: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            out.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            out.add(node.module)
+    return out
+
+
+def _module_name(path: Path) -> str:
+    rel = path.relative_to(SRC.parent).with_suffix("")
+    return ".".join(rel.parts)
+
+
+@pytest.mark.parametrize("path", MODULES, ids=lambda p: str(p.relative_to(SRC)))
+def test_module_has_docstring_and_is_small(path: Path) -> None:
+    """Every module states its responsibility in a docstring and stays readable (≤ ~400 lines)."""
+    text = path.read_text()
+    doc = ast.get_docstring(ast.parse(text))
+    assert doc, f"{path} has no module docstring"
+    assert len(text.splitlines()) <= 420, f"{path} has {len(text.splitlines())} lines"
+
+
+@pytest.mark.parametrize("path", MODULES, ids=lambda p: str(p.relative_to(SRC)))
+def test_imports_point_down(path: Path) -> None:
+    """`nn` never imports `envs`; no layer imports a layer above it."""
+    name = _module_name(path)
+    own = _layer(name)
+    if own is None:
+        return
+    for imported in _imports(path):
+        other = _layer(imported)
+        if other is None:
+            continue
+        assert other <= own, f"{name} (layer {own}) imports {imported} (layer {other})"
+        if name.startswith("teamgail.nn"):
+            assert not imported.startswith("teamgail.envs"), f"{name} imports {imported}"
+
+
+def test_no_pickle_anywhere() -> None:
+    """Datasets and checkpoints never go through pickle (they must never execute code)."""
+    for path in MODULES:
+        imports = _imports(path)
+        assert "pickle" not in imports and "dill" not in imports and "cloudpickle" not in imports, path
