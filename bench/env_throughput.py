@@ -13,9 +13,9 @@ import time
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from teamgail.envs.registry import env_ids, make_env  # noqa: E402
+from teamgail.envs.registry import env_ids, make_env
 
 TARGETS = {"pp-5x5": 2e6, "pcp-5x5": 2e6, "fc-5x5": 4e5, "pp-20x20": 3e5, "pcp-20x20": 3e5, "fc-20x20": 3e5}
 

@@ -66,10 +66,8 @@ def demos(
     overrides = {} if max_steps is None else {"max_steps": max_steps}
     data = collect_demonstrations(env_id, steps, seed, num_envs=num_envs, progress=True, **overrides)
     path = save_demonstrations(out, data, force=force)
-    n_ep = len(data.episode_lengths)
-    print(
-        f"wrote {path}: {n_ep} episodes, {int(data.episode_lengths.sum())} steps, mean length {data.episode_lengths.mean():.3f}"
-    )
+    lengths = data.episode_lengths
+    print(f"wrote {path}: {len(lengths)} episodes, {int(lengths.sum())} steps, mean length {lengths.mean():.3f}")
 
 
 def inspect(file: Annotated[Path, tyro.conf.Positional]) -> None:
