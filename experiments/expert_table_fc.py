@@ -19,14 +19,16 @@ RERUN = {"fc-5x5": (14.89, 9.31), "fc-10x10": (15.83, 7.95), "fc-20x20": (23.46,
 """Re-run of the reference heuristic (ENVS.md §5.1)."""
 
 
-def episode_lengths(env_id: str, episodes: int, num_envs: int, seed: int, **kw: bool) -> np.ndarray:
+def episode_lengths(
+    env_id: str, episodes: int, num_envs: int, seed: int, max_steps: int | None = None, swap: bool = True
+) -> np.ndarray:
     """Lengths int [episodes] of the expert's first ``episodes // num_envs`` (+1) episodes in every copy.
 
     Each copy contributes a fixed quota, so long episodes are not under-counted the way they are
     when one keeps whichever episodes finish first across parallel copies.
     """
-    env = make_env(env_id, num_envs, seed=seed)
-    ctrl = FireCommanderExpert(env.spec, num_envs, np.random.default_rng(seed + 1), **kw)
+    env = make_env(env_id, num_envs, seed=seed, **({} if max_steps is None else {"max_steps": max_steps}))
+    ctrl = FireCommanderExpert(env.spec, num_envs, np.random.default_rng(seed + 1), swap_tiebreak_xy=swap)
     quota = np.full(num_envs, episodes // num_envs)
     quota[: episodes % num_envs] += 1
     done_count = np.zeros(num_envs, dtype=np.int64)
@@ -50,18 +52,19 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=2000)
     ap.add_argument("--envs", type=int, default=100)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--max-steps", type=int, default=None, help="override the registry horizon (80)")
     ap.add_argument("--no-swap", action="store_true", help="tie-break without the reference's x/y swap")
     args = ap.parse_args()
     print("| env | episodes | ours mean ± std (s.e.) | median | capped | Table 2 | mean / T2 | std / T2 | re-run | wall s |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for env_id in args.ids:
         t0 = time.perf_counter()
-        lens = episode_lengths(env_id, args.episodes, args.envs, args.seed, swap_tiebreak_xy=not args.no_swap)
+        lens = episode_lengths(env_id, args.episodes, args.envs, args.seed, args.max_steps, not args.no_swap)
         wall = time.perf_counter() - t0
         mean, std = lens.mean(), lens.std()
         t_mean, t_std = TABLE2[env_id]
         r_mean, r_std = RERUN[env_id]
-        capped = (lens >= 80).mean()
+        capped = (lens >= (args.max_steps or 80)).mean()
         print(
             f"| {env_id} | {lens.size} | {mean:.2f} ± {std:.2f} ({std / np.sqrt(lens.size):.2f}) | "
             f"{np.median(lens):.0f} | {capped:.1%} | {t_mean} ± {t_std} | {mean / t_mean:.3f} | "

@@ -78,7 +78,7 @@ def test_spaces_and_obs_contained(env_id: str) -> None:
         if not c.blind:
             assert space["vision"].shape == (len(c.channels), c.window, c.window)
     obs, _ = env.reset(seed=3)
-    steps = [(obs, None, None, None, None)] + _random_episode(env, seed=3)
+    steps = [(obs, None, None, None, None), *_random_episode(env, seed=3)]
     for obs, rew, *_ in steps:
         assert set(obs) == set(env.possible_agents)
         for a, o in obs.items():
@@ -94,7 +94,7 @@ def test_dict_flat_round_trip(env_id: str) -> None:
     obs, *_ = env.step({a: env.action_space(a).sample() for a in env.agents})
     flat = env.flat_obs()
     team = env.team_obs()
-    for a, cls in zip(env.possible_agents, env.spec.agent_class):
+    for a in env.possible_agents:
         vec = env.to_flat(a, obs[a])
         np.testing.assert_array_equal(vec, flat[a])
         # The documented encoding is exactly gymnasium's flattening of the sorted-key Dict.
@@ -118,7 +118,7 @@ def test_truncation_returns_final_obs(env_id: str) -> None:
     env = parallel_env(env_id, max_steps=3)
     first, _ = env.reset(seed=11)
     for k in range(3):
-        obs, rew, term, trunc, info = env.step(dict.fromkeys(env.agents, STAY))
+        obs, _, term, trunc, info = env.step(dict.fromkeys(env.agents, STAY))
         if k < 2:
             assert env.agents == env.possible_agents and not any(trunc.values()) and info[env.possible_agents[0]] == {}
     assert env.agents == []

@@ -209,6 +209,12 @@ def test_invalid_actions_are_rejected() -> None:
         env.step(act(STAY, 6))
 
 
+@pytest.mark.parametrize("overrides", [{"size": 1}, {"n_predators": 0}, {"vision": -1}, {"size": 2, "n_capture": 3}])
+def test_impossible_settings_raise(overrides: dict[str, int]) -> None:
+    with pytest.raises(TeamGailError):
+        make_env("pcp-5x5", **overrides)
+
+
 def test_frame_marks_prey_and_captured() -> None:
     env = scenario([(0, 0)], [(2, 2), (4, 1)], prey=(2, 2))
     env.step(act(STAY, CAPTURE, STAY))

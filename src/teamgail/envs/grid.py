@@ -109,6 +109,8 @@ class GridTables:
             # outside cells. oob_pattern[c]: 1.0 where c's window leaves the grid.
             self.window_cells = np.where(ok, (wy * size + wx).reshape(n_cells, -1), n_cells)
             self.oob_pattern = (~ok).astype(np.float32)
+            self._window_clamped = np.where(ok, self.window_cells, 0)
+            self._window_inside = ok
             # rel_index[a, b]: position of cell b inside the window of an agent at cell a, or -1.
             rel = np.full((n_cells, n_cells + 1), -1, dtype=np.int64)
             w = np.broadcast_to(np.arange(ok.shape[1]), ok.shape)
@@ -152,9 +154,13 @@ class GridTables:
                 rel = np.where(ent_t[None] >= 0, rel, -1)
             hit = rel >= 0
             flat[(base + (ch * w2) + rel)[hit]] = 1.0
-        for ch, plane in (grids or {}).items():
-            padded = np.concatenate([plane, np.zeros((n, 1), dtype=bool)], axis=1)
-            out[:, :, 2 + ch * w2 : 2 + (ch + 1) * w2] = padded[np.arange(n)[:, None, None], self.window_cells[cells]]
+        if grids:
+            win = np.take(self._window_clamped, cells, axis=0)  # [n, K, W²] in-grid cells (outside: clamped)
+            inside = np.take(self._window_inside, cells, axis=0)
+            win += (np.arange(n) * n_cells)[:, None, None]
+            for ch, plane in grids.items():
+                vals = plane.reshape(-1).take(win) & inside
+                out[:, :, 2 + ch * w2 : 2 + (ch + 1) * w2] = vals
         return out
 
     def _pair_base(self, n: int, k: int, width: int) -> np.ndarray:

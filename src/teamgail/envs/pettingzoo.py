@@ -30,8 +30,6 @@ class TeamParallelEnv(ParallelEnv):
     ``agents`` becomes empty until ``reset``.
     """
 
-    metadata: dict[str, Any] = {"name": "teamgail", "render_modes": RENDER_MODES, "render_fps": 4}
-
     def __init__(self, env_id: str, render_mode: str | None = None, **overrides: Any) -> None:
         if render_mode is not None and render_mode not in RENDER_MODES:
             raise TeamGailError(f"render_mode must be one of {RENDER_MODES} or None, got {render_mode!r}.")
@@ -41,7 +39,7 @@ class TeamParallelEnv(ParallelEnv):
         # The final state of an episode is only drawable if the env keeps it before auto-resetting.
         self.batched.keep_final_frames = True
         self.spec = self.batched.spec
-        self.metadata = {**type(self).metadata, "name": f"teamgail_{env_id}"}
+        self.metadata: dict[str, Any] = {"name": f"teamgail_{env_id}", "render_modes": RENDER_MODES, "render_fps": 4}
         self.possible_agents: list[str] = list(self.spec.agent_ids)
         self.agents: list[str] = []
         # agent id -> (its class, its index within the class), to read the per-class flat arrays.
@@ -68,11 +66,13 @@ class TeamParallelEnv(ParallelEnv):
 
     def _check_agent(self, agent: str) -> None:
         if agent not in self._where:
-            raise TeamGailError(f"unknown agent {agent!r} for {self.env_id}; agents: {', '.join(self.possible_agents)}.")
+            raise TeamGailError(
+                f"unknown agent {agent!r} for {self.env_id}; agents: {', '.join(self.possible_agents)}."
+            )
 
     # --- dict <-> flat encoding ------------------------------------------------------------
     def from_flat(self, agent: str, vec: np.ndarray) -> dict[str, np.ndarray]:
-        """Dict observation of ``agent`` from its flat vector [O_c]: ``pos = vec[:2]``, ``vision = vec[2:]`` reshaped."""
+        """Dict observation of ``agent`` from its flat vector [O_c]: pos = vec[:2], vision = the rest reshaped."""
         self._check_agent(agent)
         c = self._where[agent][0]
         vec = np.asarray(vec, dtype=np.float32)

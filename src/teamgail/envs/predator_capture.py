@@ -8,6 +8,7 @@ import numpy as np
 
 from teamgail.envs import grid
 from teamgail.envs.base import BatchedEnv, GridFrame, Obs
+from teamgail.errors import TeamGailError
 from teamgail.spaces import AgentClass, TeamSpec
 
 STEP_PENALTY = np.float32(-0.05)
@@ -39,6 +40,7 @@ class PredatorCapture(BatchedEnv):
     def __init__(
         self, config: PredatorCaptureConfig, num_envs: int = 1, seed: int | None = None, env_id: str = "pcp"
     ) -> None:
+        _validate(config)
         super().__init__(num_envs, seed)
         self.config = config
         predator = AgentClass("predator", config.n_predators, 5, config.vision, CHANNELS)
@@ -101,3 +103,18 @@ class PredatorCapture(BatchedEnv):
         prey = xy[s["prey"][e]]
         targets = {"prey": [(int(prey[0]), int(prey[1]))], "captured": captured}
         return GridFrame(self.config.size, agents, targets, int(s["t"][e]))
+
+
+def _validate(cfg: PredatorCaptureConfig) -> None:
+    """Raise a TeamGailError for a setting the rules cannot start."""
+    if cfg.size < 2:
+        raise TeamGailError(f"size must be at least 2, got {cfg.size}.")
+    if cfg.n_predators < 1 or cfg.n_capture < 0 or cfg.vision < 0:
+        raise TeamGailError(
+            f"PCP needs n_predators >= 1, n_capture >= 0 and vision >= 0, got {cfg.n_predators}, "
+            f"{cfg.n_capture} and {cfg.vision}."
+        )
+    if cfg.n_predators + cfg.n_capture + 1 > cfg.size**2:
+        raise TeamGailError(
+            f"{cfg.n_predators + cfg.n_capture} agents and a prey need distinct cells but the grid has {cfg.size**2}."
+        )

@@ -229,4 +229,6 @@ def record_episode(
             obs = res.obs
     finally:
         env.keep_final_frames = previous
+        if not previous:
+            env.final_frames = {}  # leave no frames behind that a later step would not refresh
     return frames
