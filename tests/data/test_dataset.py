@@ -285,7 +285,7 @@ _ATTRS = ["format", "schema_version", "env_id", "expert", "seed", "created", "te
 _VALUES = st.one_of(
     st.integers(-(2**40), 2**40),
     st.floats(allow_nan=True),
-    st.text(max_size=20),
+    st.text(st.characters(exclude_characters="\x00"), max_size=20),  # HDF5 strings cannot hold NUL
     st.sampled_from(["[]", "{}", '["a"]', "[1, 2]", "null", "[[1]]", '{"a": NaN}']),
 )
 
@@ -298,10 +298,11 @@ def _mutate_array(x: np.ndarray, draw: st.DataObject) -> np.ndarray:
         return x.reshape(-1)[: draw.draw(st.integers(0, x.size))]
     if kind == "empty":
         return np.zeros((0,) * x.ndim, dtype=x.dtype)
-    y = x.astype(np.float64).copy().reshape(-1)
+    y = x.copy().reshape(-1)
     if y.size:
-        y[draw.draw(st.integers(0, y.size - 1))] = draw.draw(st.floats(allow_nan=True, width=32))
-    return y.reshape(x.shape).astype(x.dtype) if x.dtype.kind == "f" else np.nan_to_num(y).astype(np.int64)
+        value = st.floats(allow_nan=True, width=32) if x.dtype.kind == "f" else st.integers(-(2**40), 2**40)
+        y[draw.draw(st.integers(0, y.size - 1))] = draw.draw(value)
+    return y.reshape(x.shape)
 
 
 @settings(max_examples=100, deadline=None, derandomize=True, database=None,
