@@ -11,6 +11,7 @@ import time
 import numpy as np
 
 from teamgail.envs.registry import make_env
+from teamgail.experts.evaluate import run_episodes
 from teamgail.experts.fire_commander import FireCommanderExpert
 
 TABLE2 = {"fc-5x5": (14.439, 8.712), "fc-10x10": (16.160, 8.247), "fc-20x20": (24.213, 13.721)}
@@ -22,27 +23,11 @@ RERUN = {"fc-5x5": (14.89, 9.31), "fc-10x10": (15.83, 7.95), "fc-20x20": (23.46,
 def episode_lengths(
     env_id: str, episodes: int, num_envs: int, seed: int, max_steps: int | None = None, swap: bool = True
 ) -> np.ndarray:
-    """Lengths int [episodes] of the expert's first ``episodes // num_envs`` (+1) episodes in every copy.
-
-    Each copy contributes a fixed quota, so long episodes are not under-counted the way they are
-    when one keeps whichever episodes finish first across parallel copies.
-    """
+    """Lengths int [episodes] of the expert's episodes, a fixed quota per copy (``run_episodes``)."""
     env = make_env(env_id, num_envs, seed=seed, **({} if max_steps is None else {"max_steps": max_steps}))
-    ctrl = FireCommanderExpert(env.spec, num_envs, np.random.default_rng(seed + 1), swap_tiebreak_xy=swap)
-    quota = np.full(num_envs, episodes // num_envs)
-    quota[: episodes % num_envs] += 1
-    done_count = np.zeros(num_envs, dtype=np.int64)
-    lengths: list[np.ndarray] = []
-    obs = env.reset(seed)
-    ctrl.reset(np.arange(num_envs))
-    while (done_count < quota).any():
-        res = env.step(ctrl.act(obs))
-        ctrl.reset(res.done_idx)
-        keep = done_count[res.done_idx] < quota[res.done_idx]
-        lengths.append(res.episode_length[keep])
-        done_count[res.done_idx] += 1
-        obs = res.obs
-    return np.concatenate(lengths)
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 1]))
+    ctrl = FireCommanderExpert(env.spec, num_envs, rng, swap_tiebreak_xy=swap)
+    return run_episodes(env, ctrl, episodes, seed).lengths
 
 
 def main() -> None:
@@ -55,7 +40,7 @@ def main() -> None:
     ap.add_argument("--max-steps", type=int, default=None, help="override the registry horizon (80)")
     ap.add_argument("--no-swap", action="store_true", help="tie-break without the reference's x/y swap")
     args = ap.parse_args()
-    print("| env | episodes | ours mean ± std (s.e.) | median | capped | Table 2 | mean / T2 | std / T2 | re-run | wall s |")
+    print("| env | episodes | mean ± std (s.e.) | median | capped | Table 2 | mean/T2 | std/T2 | re-run | wall s |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for env_id in args.ids:
         t0 = time.perf_counter()

@@ -285,7 +285,7 @@ _ATTRS = ["format", "schema_version", "env_id", "expert", "seed", "created", "te
 _VALUES = st.one_of(
     st.integers(-(2**40), 2**40),
     st.floats(allow_nan=True),
-    st.text(st.characters(exclude_characters="\x00"), max_size=20),  # HDF5 strings cannot hold NUL
+    st.text(st.characters(exclude_characters="\x00", exclude_categories=("Cs",)), max_size=20),  # HDF5 strings cannot hold NUL
     st.sampled_from(["[]", "{}", '["a"]', "[1, 2]", "null", "[[1]]", '{"a": NaN}']),
 )
 
@@ -300,7 +300,11 @@ def _mutate_array(x: np.ndarray, draw: st.DataObject) -> np.ndarray:
         return np.zeros((0,) * x.ndim, dtype=x.dtype)
     y = x.copy().reshape(-1)
     if y.size:
-        value = st.floats(allow_nan=True, width=32) if x.dtype.kind == "f" else st.integers(-(2**40), 2**40)
+        if x.dtype.kind == "f":
+            value = st.floats(allow_nan=True, width=32)
+        else:
+            info = np.iinfo(x.dtype)
+            value = st.integers(max(int(info.min), -(2**40)), min(int(info.max), 2**40))
         y[draw.draw(st.integers(0, y.size - 1))] = draw.draw(value)
     return y.reshape(x.shape)
 

@@ -27,6 +27,9 @@ _COMPRESSION: dict[str, Any] = {"compression": "gzip", "compression_opts": 4, "s
 # file stores is forged or corrupt; refusing it avoids allocating (or filling) an absurd array.
 _MAX_RATIO = 1100
 _SLACK_BYTES = 1 << 20
+# The HDF5 1.8 file format checksums all metadata (superblock, object headers, heaps, B-trees), so a
+# corrupted header is reported as an error instead of being parsed (pre-1.8 structures can crash the C library).
+_LIBVER = ("v108", "v108")
 _JSON_ATTRS = ("env_config", "agent_ids", "agent_classes", "obs_dims", "n_actions")
 _STR_ATTRS = ("env_id", "expert", "created", "teamgail_version")
 
@@ -294,7 +297,7 @@ def save_demonstrations(path: str | os.PathLike[str], demos: Demonstrations, for
     fd, tmp = tempfile.mkstemp(dir=p.parent, prefix=f".{p.name}.", suffix=".tmp")
     os.close(fd)
     try:
-        with h5py.File(tmp, "w") as f:
+        with h5py.File(tmp, "w", libver=_LIBVER) as f:
             _write(f, demos)
         with open(tmp, "rb+") as fh:  # make the bytes durable before the rename publishes them
             os.fsync(fh.fileno())

@@ -100,9 +100,7 @@ def run_episodes(
     return EpisodeStats(np.concatenate(lengths).astype(np.int64), np.concatenate(success).astype(bool))
 
 
-def evaluate_expert(
-    env_id: str, episodes: int, seed: int, num_envs: int = 64, progress: bool = False
-) -> EpisodeStats:
+def evaluate_expert(env_id: str, episodes: int, seed: int, num_envs: int = 64, progress: bool = False) -> EpisodeStats:
     """Episode statistics of the expert of ``env_id`` over ``episodes`` episodes (registry horizons)."""
     from teamgail.experts.registry import make_expert
 

@@ -55,7 +55,7 @@ def observe_cells(belief: np.ndarray, observed: np.ndarray, scouts: np.ndarray, 
     belief: float [E, N, N] ([e, y, x]); observed: bool [E, N, N]; scouts: int [E, P, 2] cells (x, y);
     fire: [E, P, W, W] the fire channel of each window (row = dy, col = dx, from -v to +v).
     """
-    e_count, p_count, w = fire.shape[:3]
+    e_count, w = fire.shape[0], fire.shape[2]
     size = belief.shape[-1]
     v = (w - 1) // 2
     d = np.arange(-v, v + 1)

@@ -45,9 +45,7 @@ def expert_names() -> tuple[str, ...]:
     return tuple(e for e in env_ids() if e.split("-", 1)[0] in FAMILIES)
 
 
-def make_expert(
-    env_id: str, num_envs: int, rng: np.random.Generator, spec: TeamSpec | None = None
-) -> TeamController:
+def make_expert(env_id: str, num_envs: int, rng: np.random.Generator, spec: TeamSpec | None = None) -> TeamController:
     """The expert team controller of ``env_id`` for E = ``num_envs`` copies.
 
     ``spec`` is the env's TeamSpec; when None it is read from a fresh single-copy env of ``env_id``.
