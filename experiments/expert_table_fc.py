@@ -13,9 +13,10 @@ import numpy as np
 from teamgail.envs.registry import make_env
 from teamgail.experts.evaluate import run_episodes
 from teamgail.experts.fire_commander import FireCommanderExpert
+from teamgail.experts.registry import THESIS_TABLE2
 
-TABLE2 = {"fc-5x5": (14.439, 8.712), "fc-10x10": (16.160, 8.247), "fc-20x20": (24.213, 13.721)}
-"""Thesis Table 2 (mean, std of episode length)."""
+TABLE2 = {k: v for k, v in THESIS_TABLE2.items() if k.startswith("fc-")}
+"""Thesis Table 2 (mean, std of episode length) of the FireCommander settings."""
 RERUN = {"fc-5x5": (14.89, 9.31), "fc-10x10": (15.83, 7.95), "fc-20x20": (23.46, 11.96)}
 """Re-run of the reference heuristic (ENVS.md §5.1)."""
 

@@ -234,11 +234,13 @@ class FireCommanderExpert(TeamController):
         values[..., 1:][cells[..., 1:] == cells[..., :-1]] = 0.0
         score = values.sum(-1)  # [E, J]
         # Tie-break: sum over scouts and cells of H(cell) / (10 + Manhattan(end, cell)), weighted 1e-6.
+        # Computed per (scout, move) from the kernel rows of the 4 end cells (an einsum, not a BLAS call:
+        # BLAS threads only contend on small matrices), then summed along each joint action.
         tie_h = entropy.transpose(0, 2, 1) if self.swap_tiebreak_xy else entropy
-        pull = tie_h.reshape(e_count, -1) @ self.closeness  # [E, N²]: the term for a scout ending at each cell
-        end = scouts[:, None, :, :] + MOVES[joint]  # [E, J, P, 2]
-        end_cell = end[..., 1] * n + end[..., 0]
-        score = score + TIE_WEIGHT * pull[e_idx[:, None, None], end_cell].sum(-1)
+        end = np.clip(scouts[:, :, None, :] + MOVES[None, None], 0, n - 1)  # [E, P, 4, 2]; walls never chosen
+        pull = np.einsum("epdc,ec->epd", self.closeness[end[..., 1] * n + end[..., 0]], tie_h.reshape(e_count, -1))
+        tie = pull[e_idx[:, None, None], np.arange(p_count)[None, None, :], joint].sum(-1)  # [E, J]
+        score = score + TIE_WEIGHT * tie
         best = np.where(valid, score, -np.inf).argmax(-1)  # first best, as the reference's strict '>'
         return joint[e_idx, best].astype(np.int64)
 
