@@ -4,7 +4,7 @@ Flat observation encoding (the one the networks and datasets use, after MixTURE'
 flattening, ENVS.md §1): ``[pos_x, pos_y]`` followed, for sighted classes, by the vision window
 flattened channel-major, i.e. ``vision[c, row, col]`` with ``row`` the y offset and ``col`` the
 x offset from ``-v`` to ``+v``. ``pos = (x / (N-1) * 2 - 1, y / (N-1) * 2 - 1)``. Blind classes
-observe ``pos`` only.
+observe ``pos`` only. Wrappers may append ``extra_obs`` features (e.g. received comm symbols).
 """
 
 from __future__ import annotations
@@ -29,6 +29,8 @@ class AgentClass:
     """Vision radius v (window 2v+1); None for blind agents, which observe ``pos`` only."""
     channels: tuple[str, ...] = ()
     """Names of the binary vision channels in encoding order (empty for blind agents)."""
+    extra_obs: int = 0
+    """Features appended after pos and vision (e.g. the one-hot symbols heard on a discrete comm channel)."""
 
     @property
     def blind(self) -> bool:
@@ -42,8 +44,8 @@ class AgentClass:
 
     @property
     def obs_dim(self) -> int:
-        """Length of the flat observation: 2 (pos) + C·(2v+1)² (vision)."""
-        return 2 + len(self.channels) * self.window**2
+        """Length of the flat observation: 2 (pos) + C·(2v+1)² (vision) + extra features."""
+        return 2 + len(self.channels) * self.window**2 + self.extra_obs
 
     def agent_ids(self) -> tuple[str, ...]:
         """Ids ``{name}_{k}`` of this class's agents in canonical order."""

@@ -1,0 +1,58 @@
+"""The discrete comm-action wrapper of the baselines (thesis §5.2, ENVS.md §6.4)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from teamgail.envs.comm import VOCAB, DiscreteComm, split_actions
+from teamgail.envs.registry import make_env
+
+
+@pytest.mark.parametrize("env_id", ["pp-5x5", "pcp-5x5", "fc-5x5"])
+def test_spec_and_shapes(env_id: str) -> None:
+    inner = make_env(env_id, num_envs=4, seed=0)
+    env = DiscreteComm(inner)
+    n = inner.spec.n_agents
+    for c_in, c in zip(inner.spec.classes, env.spec.classes):
+        assert c.n_actions == c_in.n_actions * VOCAB
+        assert c.obs_dim == c_in.obs_dim + (n - 1) * VOCAB
+    obs = env.reset(1)
+    for c in env.spec.classes:
+        assert obs[c.name].shape == (4, c.count, c.obs_dim)
+        # Nothing has been said at an episode start.
+        assert not obs[c.name][..., -(n - 1) * VOCAB :].any()
+
+
+def test_symbols_heard_next_step_by_the_others_only() -> None:
+    env = DiscreteComm(make_env("pcp-5x5", num_envs=2, seed=0))
+    env.reset(3)
+    n = env.spec.n_agents
+    symbols = np.array([[3, 7, 25], [0, 1, 2]])
+    stay = np.full((2, n), 4)
+    res = env.step(stay * VOCAB + symbols)
+    heard = {c.name: res.obs[c.name][..., -(n - 1) * VOCAB :] for c in env.spec.classes}
+    joint = np.concatenate([heard[c.name] for c in env.spec.classes], axis=1).reshape(2, n, n - 1, VOCAB)
+    for e in range(2):
+        for i in range(n):
+            others = [j for j in range(n) if j != i]
+            assert [int(np.argmax(joint[e, i, k])) for k in range(n - 1)] == [symbols[e, j] for j in others]
+            assert joint[e, i].sum() == n - 1
+
+
+def test_env_part_matches_the_inner_env() -> None:
+    """Same seed and the env part of the actions give the inner env's trajectory and rewards."""
+    plain, wrapped = make_env("pp-5x5", num_envs=8, seed=0), DiscreteComm(make_env("pp-5x5", num_envs=8, seed=0))
+    o_plain, o_wrapped = plain.reset(5), wrapped.reset(5)
+    rng = np.random.default_rng(0)
+    for _ in range(40):
+        np.testing.assert_array_equal(o_wrapped["predator"][..., : o_plain["predator"].shape[-1]], o_plain["predator"])
+        a = rng.integers(0, 5 * VOCAB, size=(8, 3))
+        env_a, _ = split_actions(a)
+        r1, r2 = plain.step(env_a), wrapped.step(a)
+        np.testing.assert_array_equal(r1.reward, r2.reward)
+        np.testing.assert_array_equal(r1.terminated, r2.terminated)
+        np.testing.assert_array_equal(r1.truncated, r2.truncated)
+        # Copies that just reset hear nothing.
+        assert not r2.obs["predator"][r2.done_idx][..., -2 * VOCAB :].any()
+        o_plain, o_wrapped = r1.obs, r2.obs
