@@ -6,6 +6,7 @@ stderr with exit status 2 — never a traceback.
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 from typing import Annotated, Literal
@@ -13,6 +14,7 @@ from typing import Annotated, Literal
 import tyro
 
 from teamgail.errors import TeamGailError
+from teamgail.experiment.config import TrainConfig
 
 EnvId = Annotated[str, tyro.conf.Positional, tyro.conf.arg(metavar="ENV_ID")]
 
@@ -136,7 +138,84 @@ def quickstart(out: Path = Path("runs/quickstart"), episodes: int = 2000, seed: 
     print(f"report: {report}")
 
 
+def train(
+    cfg: Annotated[TrainConfig, tyro.conf.arg(name="")],
+    out: Path | None = None,
+    resume: Path | None = None,
+    config: Path | None = None,
+    progress: bool = True,
+) -> None:
+    """Train a team (thesis presets per difficulty); writes a run directory with metrics, TensorBoard, checkpoints.
+
+    Args:
+        cfg: The run's configuration.
+        out: Run directory (default runs/ENV-METHOD-seedSEED).
+        resume: Continue the killed run in this directory from its last checkpoint (other options ignored).
+        config: Start a fresh run from a saved config.json (other options ignored).
+        progress: Show a progress bar.
+    """
+    from teamgail.experiment import run
+
+    if resume is not None:
+        summary = run.resume(resume, progress=progress)
+    elif config is not None:
+        summary = run.run_config(config, run_dir=out, progress=progress)
+    else:
+        summary = run.train(cfg, run_dir=out, progress=progress)
+    print(json.dumps(summary, indent=2))
+
+
+def evaluate(
+    run_dir: Annotated[Path, tyro.conf.Positional],
+    episodes: int = 100,
+    seed: int = 12345,
+    greedy: bool = False,
+) -> None:
+    """Evaluate a run's latest checkpoint: mean steps per episode (the thesis metric) and success rate.
+
+    Args:
+        run_dir: A run directory written by `teamgail train`.
+        episodes: Episodes to play.
+        seed: Evaluation seed.
+        greedy: Most likely actions instead of sampled ones.
+    """
+    from teamgail.experiment.replay import evaluate_run
+
+    _positive(episodes=episodes)
+    stats = evaluate_run(run_dir, episodes, seed, greedy)
+    print(f"{run_dir}: {stats.mean:.3f} ± {stats.std:.3f} steps per episode, success {stats.success_rate:.1%}")
+
+
+def render(
+    run_dir: Annotated[Path, tyro.conf.Positional],
+    out: Path = Path("episode.gif"),
+    seed: int = 0,
+    greedy: bool = False,
+    fps: int = 4,
+    force: bool = False,
+) -> None:
+    """Write a GIF of one episode played by a run's latest checkpoint.
+
+    Args:
+        run_dir: A run directory written by `teamgail train`.
+        out: Output .gif file.
+        seed: Episode seed.
+        greedy: Most likely actions instead of sampled ones.
+        fps: Frames per second.
+        force: Overwrite an existing output file.
+    """
+    from teamgail.experiment.replay import render_run
+
+    _positive(fps=fps)
+    _writable(out, force)
+    n = render_run(run_dir, out, seed, greedy, fps)
+    print(f"wrote {out}: {n} frames")
+
+
 COMMANDS = {
+    "train": train,
+    "eval": evaluate,
+    "render": render,
     "envs": envs,
     "expert": expert,
     "demos": demos,

@@ -1,0 +1,51 @@
+"""Using a finished (or running) run: rebuild its policy from the latest checkpoint to evaluate or render it."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+from teamgail.errors import TeamGailError
+from teamgail.experiment.build import build_env, build_policy
+from teamgail.experiment.checkpoint import CheckpointError, load_checkpoint
+from teamgail.experiment.config import load_config, resolve
+from teamgail.experiment.evaluate import PolicyController, evaluate_policy
+from teamgail.experts.evaluate import EpisodeStats
+from teamgail.nn.policy import TeamPolicy
+
+
+def load_run_policy(run_dir: Path) -> tuple[TeamPolicy, object]:
+    """The policy of ``run_dir``'s checkpoint and the run's resolved config."""
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise TeamGailError(f"run directory {run_dir} does not exist.")
+    cfg = resolve(load_config(run_dir / "config.json"))
+    state = load_checkpoint(run_dir / "checkpoint.pt")
+    env = build_env(cfg, 1, 0)
+    policy = build_policy(cfg, env, torch.Generator().manual_seed(0))
+    try:
+        policy.load_state_dict(state["policy"])
+    except (KeyError, RuntimeError) as err:
+        raise CheckpointError(f"checkpoint in {run_dir} does not match its config.json ({err}).") from None
+    return policy, cfg
+
+
+def evaluate_run(run_dir: Path, episodes: int, seed: int, greedy: bool = False) -> EpisodeStats:
+    """Evaluate the run's latest checkpoint over ``episodes`` fresh episodes."""
+    policy, cfg = load_run_policy(run_dir)
+    env = build_env(cfg, min(episodes, 100), seed)
+    return evaluate_policy(policy, env, episodes, seed, greedy)
+
+
+def render_run(run_dir: Path, out: Path, seed: int, greedy: bool = False, fps: int = 4) -> int:
+    """Write a GIF of one episode of the run's latest checkpoint; returns the frame count."""
+    from teamgail.envs.render import record_episode, render_rgb, write_gif
+
+    policy, cfg = load_run_policy(run_dir)
+    env = build_env(cfg, 1, seed)
+    policy.eval()
+    with torch.no_grad():
+        frames = record_episode(env, PolicyController(policy, 1, seed, greedy), seed=seed)
+    write_gif([render_rgb(f) for f in frames], out, fps=fps)
+    return len(frames)

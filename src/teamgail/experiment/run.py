@@ -1,0 +1,195 @@
+"""``train(config, seed) -> summary``: a run directory with config, metrics, TensorBoard, checkpoints; resume.
+
+Run directory::
+
+    config.json        the resolved config (re-runnable as is: `teamgail train --config config.json`)
+    metrics.csv        one row per iteration; eval_* columns filled at evaluation iterations
+    tb/                TensorBoard events
+    checkpoint.pt      the latest checkpoint (atomic; loaded with weights_only=True)
+    summary.json       written when the run finishes
+
+A resumed run restores every generator, the env copies and the optimiser from the checkpoint, so
+its metrics equal an uninterrupted run's (timing columns aside).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import json
+import math
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+from teamgail.algos.trainer import Learner, train_iteration
+from teamgail.errors import TeamGailError
+from teamgail.experiment.build import build_env, build_learner
+from teamgail.experiment.checkpoint import learner_state, load_checkpoint, restore_learner, save_checkpoint
+from teamgail.experiment.config import TrainConfig, load_config, resolve, to_dict
+from teamgail.experiment.evaluate import evaluate_policy
+
+TIMING_PREFIX = "time_"
+EVAL_KEYS = ("eval_mean_steps", "eval_std_steps", "eval_success_rate")
+
+
+def default_run_dir(cfg: TrainConfig) -> Path:
+    """runs/{env}-{method}-seed{seed}."""
+    return Path("runs") / f"{cfg.env}-{cfg.method}-seed{cfg.seed}"
+
+
+def write_atomic(path: Path, text: str) -> None:
+    """Write text to a temporary sibling, fsync, rename (never a half-written file at ``path``)."""
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    with open(tmp, "w") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def train(
+    config: TrainConfig, seed: int | None = None, run_dir: Path | None = None, progress: bool = False
+) -> dict[str, Any]:
+    """Train a fresh run of ``config`` (``seed`` overrides config.seed) in ``run_dir``; returns the summary."""
+    cfg = resolve(config if seed is None else dataclasses.replace(config, seed=seed))
+    run_dir = Path(run_dir) if run_dir is not None else default_run_dir(cfg)
+    if (run_dir / "config.json").exists():
+        raise TeamGailError(f"run directory {run_dir} already holds a run; resume it with --resume or pick --out.")
+    _make_dir(run_dir)
+    write_atomic(run_dir / "config.json", json.dumps(to_dict(cfg), indent=2) + "\n")
+    return _run(cfg, run_dir, build_learner(cfg), progress)
+
+
+def resume(run_dir: Path, progress: bool = False) -> dict[str, Any]:
+    """Continue a killed run from its last checkpoint (or from scratch if it died before the first)."""
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise TeamGailError(f"run directory {run_dir} does not exist.")
+    cfg = resolve(load_config(run_dir / "config.json"))
+    learner = build_learner(cfg)
+    if (run_dir / "checkpoint.pt").exists():
+        restore_learner(learner, load_checkpoint(run_dir / "checkpoint.pt"))
+    return _run(cfg, run_dir, learner, progress)
+
+
+def _make_dir(run_dir: Path) -> None:
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise TeamGailError(f"cannot create run directory {run_dir}: {err.strerror}.") from None
+    if not os.access(run_dir, os.W_OK):
+        raise TeamGailError(f"run directory {run_dir} is not writable.")
+
+
+def _run(cfg: TrainConfig, run_dir: Path, learner: Learner, progress: bool) -> dict[str, Any]:
+    from torch.utils.tensorboard import SummaryWriter
+    from tqdm import tqdm
+
+    assert cfg.iterations is not None
+    start = learner.iteration
+    metrics = MetricsFile(run_dir / "metrics.csv", keep_until=start)
+    writer = SummaryWriter(str(run_dir / "tb"), purge_step=start + 1)
+    bar = tqdm(total=cfg.iterations, initial=start, disable=not progress, desc=f"{cfg.env} {cfg.method}", unit="it")
+    t0, last_eval = time.perf_counter(), float("nan")
+    try:
+        while learner.iteration < cfg.iterations:
+            stats = train_iteration(learner)
+            it = learner.iteration
+            if it % cfg.eval_every == 0 or it == cfg.iterations:
+                stats.update(evaluate(cfg, learner, it))
+                last_eval = stats["eval_mean_steps"]
+            metrics.append(stats)
+            for k, v in stats.items():
+                if k != "iteration" and math.isfinite(v):
+                    writer.add_scalar(k, v, it)
+            if it % cfg.checkpoint_every == 0 or it == cfg.iterations:
+                writer.flush()
+                save_checkpoint(run_dir / "checkpoint.pt", learner_state(learner))
+            sps = (stats["env_steps"] / it) / max(1e-9, stats["time_iteration"])
+            bar.set_postfix(env_steps_s=f"{sps:,.0f}", eval_steps=f"{last_eval:.2f}")
+            bar.update(1)
+    finally:
+        bar.close()
+        writer.close()
+    summary = summarize_run(cfg, run_dir, time.perf_counter() - t0)
+    write_atomic(run_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def evaluate(cfg: TrainConfig, learner: Learner, iteration: int) -> dict[str, float]:
+    """Evaluate on fresh copies seeded from (seed, iteration), so training's generators are untouched."""
+    eval_seed = 1_000_003 * (cfg.seed + 1) + iteration
+    env = build_env(cfg, min(cfg.eval_episodes, 100), eval_seed)
+    stats = evaluate_policy(learner.policy, env, cfg.eval_episodes, eval_seed, greedy=cfg.eval_greedy)
+    return {"eval_mean_steps": stats.mean, "eval_std_steps": stats.std, "eval_success_rate": stats.success_rate}
+
+
+def summarize_run(cfg: TrainConfig, run_dir: Path, wall: float) -> dict[str, Any]:
+    """Final and best evaluation, budget used, from metrics.csv."""
+    rows = MetricsFile.read(run_dir / "metrics.csv")
+    evals = [r for r in rows if r.get("eval_mean_steps") not in (None, "")]
+    last = rows[-1] if rows else {}
+    final = evals[-1] if evals else {}
+    return {
+        "env": cfg.env,
+        "method": cfg.method,
+        "seed": cfg.seed,
+        "iterations": int(float(last.get("iteration", 0))),
+        "env_steps": int(float(last.get("env_steps", 0))),
+        "final_eval_mean_steps": float(final.get("eval_mean_steps", "nan")),
+        "final_eval_success_rate": float(final.get("eval_success_rate", "nan")),
+        "best_eval_mean_steps": min((float(r["eval_mean_steps"]) for r in evals), default=float("nan")),
+        "wall_seconds_last_session": wall,
+        "run_dir": str(run_dir),
+    }
+
+
+class MetricsFile:
+    """metrics.csv: a header fixed by the first row, one line appended (and flushed) per iteration.
+
+    On resume the file is rewritten atomically with only the rows up to the checkpoint's
+    iteration, so a run killed between a checkpoint and the next never duplicates rows.
+    """
+
+    def __init__(self, path: Path, keep_until: int) -> None:
+        self.path = path
+        rows = [r for r in self.read(path) if int(float(r["iteration"])) <= keep_until]
+        self.fields: list[str] | None = list(rows[0]) if rows else None
+        if rows or path.exists():
+            buf = io.StringIO()
+            if rows:
+                w = csv.DictWriter(buf, fieldnames=self.fields)
+                w.writeheader()
+                w.writerows(rows)
+            write_atomic(path, buf.getvalue())
+
+    @staticmethod
+    def read(path: Path) -> list[dict[str, str]]:
+        """All complete rows (a torn last line from a crash is dropped)."""
+        if not path.exists():
+            return []
+        with open(path, newline="") as f:
+            reader = csv.DictReader(f)
+            rows = [r for r in reader if None not in r.values() and None not in r]
+        return [r for r in rows if r.get("iteration") not in (None, "")]
+
+    def append(self, stats: dict[str, float]) -> None:
+        """Append one iteration's stats (eval columns blank when not evaluated)."""
+        if self.fields is None:
+            self.fields = list(stats) + [k for k in EVAL_KEYS if k not in stats]
+            with open(self.path, "w", newline="") as f:
+                csv.DictWriter(f, fieldnames=self.fields).writeheader()
+        with open(self.path, "a", newline="") as f:
+            csv.DictWriter(f, fieldnames=self.fields, extrasaction="ignore").writerow(
+                {k: repr(stats[k]) if k in stats else "" for k in self.fields}
+            )
+            f.flush()
+            os.fsync(f.fileno())
+
+
+def run_config(path: Path, run_dir: Path | None = None, progress: bool = False) -> dict[str, Any]:
+    """Re-run a saved config.json as a fresh run."""
+    return train(load_config(path), run_dir=run_dir, progress=progress)

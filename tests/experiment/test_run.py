@@ -1,0 +1,114 @@
+"""Runs: the run directory, exact resume after a crash, config round trips, eval/render of a run."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from teamgail.algos.ppo import PPOConfig
+from teamgail.errors import TeamGailError
+from teamgail.experiment import run as run_mod
+from teamgail.experiment.config import TrainConfig, from_dict, load_config, resolve, to_dict
+from teamgail.experiment.replay import evaluate_run, render_run
+
+TINY = TrainConfig(
+    env="pcp-5x5",
+    iterations=4,
+    num_envs=16,
+    eval_every=2,
+    eval_episodes=10,
+    checkpoint_every=2,
+    ppo=PPOConfig(rollout_steps=256, epochs=1),
+)
+
+
+def _values(rows: list[dict[str, str]]) -> list[dict[str, str]]:
+    """Rows without the timing columns (the only ones allowed to differ between runs)."""
+    return [{k: v for k, v in r.items() if not k.startswith(run_mod.TIMING_PREFIX)} for r in rows]
+
+
+def test_run_directory_contents(tmp_path: Path) -> None:
+    summary = run_mod.train(TINY, run_dir=tmp_path / "r")
+    d = tmp_path / "r"
+    for name in ("config.json", "metrics.csv", "checkpoint.pt", "summary.json"):
+        assert (d / name).is_file(), name
+    assert any((d / "tb").iterdir())
+    rows = run_mod.MetricsFile.read(d / "metrics.csv")
+    assert [int(float(r["iteration"])) for r in rows] == [1, 2, 3, 4]
+    assert [r["eval_mean_steps"] != "" for r in rows] == [False, True, False, True]
+    assert summary["iterations"] == 4 and summary["env_steps"] == 4 * 256
+    assert 1 <= summary["final_eval_mean_steps"] <= 40
+    # The saved config is resolved and re-runnable as is.
+    saved = load_config(d / "config.json")
+    assert saved == resolve(TINY)
+    with pytest.raises(TeamGailError, match="already holds a run"):
+        run_mod.train(TINY, run_dir=d)
+
+
+def test_resume_after_crash_equals_uninterrupted(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    full = run_mod.train(TINY, run_dir=tmp_path / "full")
+    real = run_mod.train_iteration
+    calls = {"n": 0}
+
+    def dying(learner, *a, **kw):  # type: ignore[no-untyped-def]
+        calls["n"] += 1
+        if calls["n"] == 4:  # after the checkpoint at iteration 2 and one more metrics row
+            raise KeyboardInterrupt("killed")
+        return real(learner, *a, **kw)
+
+    monkeypatch.setattr(run_mod, "train_iteration", dying)
+    with pytest.raises(KeyboardInterrupt):
+        run_mod.train(TINY, run_dir=tmp_path / "crash")
+    monkeypatch.setattr(run_mod, "train_iteration", real)
+    assert len(run_mod.MetricsFile.read(tmp_path / "crash" / "metrics.csv")) == 3
+    resumed = run_mod.resume(tmp_path / "crash")
+    a = _values(run_mod.MetricsFile.read(tmp_path / "full" / "metrics.csv"))
+    b = _values(run_mod.MetricsFile.read(tmp_path / "crash" / "metrics.csv"))
+    assert a == b
+    assert resumed["final_eval_mean_steps"] == full["final_eval_mean_steps"]
+
+
+def test_config_round_trip_and_bad_values() -> None:
+    cfg = resolve(TINY)
+    assert from_dict(TrainConfig, json.loads(json.dumps(to_dict(cfg)))) == cfg
+    with pytest.raises(TeamGailError, match="unknown field"):
+        from_dict(TrainConfig, {"envv": "pp-5x5"})
+    with pytest.raises(TeamGailError, match="must be an integer"):
+        from_dict(TrainConfig, {"num_envs": "64"})
+    with pytest.raises(TeamGailError, match="must be one of"):
+        from_dict(TrainConfig, {"method": "magic"})
+    with pytest.raises(TeamGailError, match="unknown env id"):
+        resolve(TrainConfig(env="pp-3x3"))
+    with pytest.raises(TeamGailError, match="positive"):
+        resolve(TrainConfig(num_envs=0))
+    with pytest.raises(TeamGailError, match="multiple of segment_length"):
+        resolve(TrainConfig(num_envs=3))
+
+
+def test_presets_follow_difficulty() -> None:
+    easy, medium = resolve(TrainConfig(env="pp-5x5")), resolve(TrainConfig(env="fc-10x10"))
+    assert (easy.model.hidden, easy.model.comm, easy.ppo.segments_per_minibatch, easy.iterations) == (
+        64,
+        "concat",
+        8,
+        500,
+    )
+    assert (medium.model.hidden, medium.model.comm, medium.ppo.segments_per_minibatch, medium.iterations) == (
+        256,
+        "attention",
+        32,
+        200,
+    )
+
+
+def test_discrete_channel_run_and_replay(tmp_path: Path) -> None:
+    import dataclasses
+
+    cfg = dataclasses.replace(TINY, comm_channel="discrete", iterations=2)
+    run_mod.train(cfg, run_dir=tmp_path / "d")
+    stats = evaluate_run(tmp_path / "d", episodes=5, seed=1)
+    assert stats.episodes == 5
+    n = render_run(tmp_path / "d", tmp_path / "ep.gif", seed=0)
+    assert n >= 2 and (tmp_path / "ep.gif").stat().st_size > 0
