@@ -4,6 +4,10 @@ Run: ``.venv/bin/python bench/train_throughput.py [--iterations 5] [--presets ea
 Easy: pp-5x5, H 64, concat comm, rollout 4096, B 8. Medium: pcp-10x10 (pp-10x10 until it exists),
 H 256, attention comm, B 32. Environment reward; the first iteration is a warm-up and not timed.
 Targets: easy ≤ 0.35 s, medium ≤ 1.5 s.
+
+``--learn-seconds S`` instead runs the ``rl`` learning check for about S seconds: easy preset,
+concat (differentiable) channel, environment reward on pp-5x5, printing the mean steps per
+finished episode (random play ≈ 19.9, expert 8.57, target ≤ 12 at 2M env steps).
 """
 
 from __future__ import annotations
@@ -11,6 +15,7 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
+import time
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
@@ -49,14 +54,57 @@ def measure(preset: str, num_envs: int, iterations: int, seed: int = 0) -> dict[
     return out
 
 
+def calibrate() -> tuple[float, float]:
+    """This machine's µs per tiny tensor op (overhead-bound easy preset) and GFLOP/s of a 512² GEMM (medium)."""
+    a, b = torch.randn(24, 64), torch.randn(512, 512)
+    t0 = time.perf_counter()
+    for _ in range(2000):
+        a + 1.0
+    op_us = (time.perf_counter() - t0) / 2000 * 1e6
+    t0 = time.perf_counter()
+    for _ in range(20):
+        b @ b
+    gflops = 20 * 2 * 512**3 / (time.perf_counter() - t0) / 1e9
+    return op_us, gflops
+
+
+def learn(seconds: float, num_envs: int, seed: int = 0) -> None:
+    """Train the easy preset with the env reward for about ``seconds``; print steps per episode as it goes."""
+    env = make_env("pp-5x5", num_envs, seed)
+    gen = torch.Generator().manual_seed(seed)
+    policy = TeamPolicy(env.spec, 64, "concat", generator=gen)
+    critic = CentralCritic(env.spec, 64, generator=gen)
+    learner = make_learner(env, policy, critic, PPOConfig(rollout_steps=4096, segments_per_minibatch=8), seed)
+    t0, history = time.perf_counter(), []
+    print("| iteration | env steps | mean steps/episode (last 5 its) | success | seconds |")
+    print("|---|---|---|---|---|")
+    while time.perf_counter() - t0 < seconds:
+        history.append(train_iteration(learner))
+        if len(history) % 5 == 0:
+            tail = history[-5:]
+            length = statistics.fmean(h["mean_episode_length"] for h in tail)
+            success = statistics.fmean(h["success_rate"] for h in tail)
+            print(
+                f"| {len(history)} | {int(history[-1]['env_steps'])} | {length:.2f} | {success:.2f} "
+                f"| {time.perf_counter() - t0:.0f} |",
+                flush=True,
+            )
+
+
 def main() -> None:
     """Print a markdown table of seconds per iteration per preset, with targets."""
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--iterations", type=int, default=5, help="timed iterations per preset")
     parser.add_argument("--presets", nargs="*", default=["easy", "medium"], choices=sorted(TARGETS))
     parser.add_argument("--num-envs", type=int, default=64, help="batched copies E (T = 4096 // E)")
+    parser.add_argument("--learn-seconds", type=float, default=0.0, help="run the rl learning check instead")
     args = parser.parse_args()
     torch.set_num_threads(1)
+    if args.learn_seconds > 0:
+        learn(args.learn_seconds, args.num_envs)
+        return
+    op_us, gflops = calibrate()
+    print(f"machine: {op_us:.1f} µs per tiny tensor op, {gflops:.0f} GFLOP/s single-thread GEMM\n")
     print("| preset | env | E | s/iteration | collect | update | target |")
     print("|---|---|---|---|---|---|---|")
     for preset in args.presets:

@@ -19,6 +19,7 @@ from torch import Tensor, nn
 
 from teamgail.algos.returns import gae, next_values
 from teamgail.algos.rollout import RolloutBuffer
+from teamgail.errors import TeamGailError
 from teamgail.nn.critic import CentralCritic
 from teamgail.nn.policy import TeamPolicy, UnrollOut
 
@@ -53,6 +54,14 @@ class PPOConfig:
     """Weight of the entropy bonus (the thesis uses none)."""
     normalize_rewards: bool = True
     """Divide rewards by the running std of the discounted return (``ReturnNormalizer``)."""
+
+    def __post_init__(self) -> None:
+        positive = ("rollout_steps", "segment_length", "segments_per_minibatch", "epochs", "lr", "max_grad_norm")
+        for name in positive:
+            if getattr(self, name) <= 0:
+                raise TeamGailError(f"PPOConfig.{name} must be positive, got {getattr(self, name)}.")
+        if not (0.0 <= self.gamma <= 1.0 and 0.0 <= self.gae_lambda <= 1.0 and 0.0 < self.clip < 1.0):
+            raise TeamGailError("PPOConfig needs gamma and gae_lambda in [0, 1] and clip in (0, 1).")
 
 
 class Minibatch(NamedTuple):

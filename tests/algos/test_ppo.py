@@ -1,0 +1,70 @@
+"""PPO and the trainer: the extra-loss hook, reward functions, determinism, and learning on the relay task."""
+
+from __future__ import annotations
+
+import torch
+
+from teamgail.algos import Minibatch, PPOConfig, make_learner, summarize, train_iteration, train_rl
+from teamgail.algos.rollout import RolloutBuffer
+from teamgail.envs.debug import make_relay
+from teamgail.nn import CentralCritic, TeamPolicy
+
+CFG = PPOConfig(rollout_steps=256, segments_per_minibatch=8, lr=3e-3)
+
+
+def _models(comm: str, seed: int, hidden: int = 16) -> tuple:
+    env = make_relay(32, seed)
+    gen = torch.Generator().manual_seed(seed)
+    return env, TeamPolicy(env.spec, hidden, comm, generator=gen), CentralCritic(env.spec, hidden, generator=gen)
+
+
+def test_extra_loss_runs_per_minibatch_on_the_shared_forward_and_trains() -> None:
+    env, policy, critic = _models("concat", 0)
+    learner = make_learner(env, policy, critic, CFG, 0)
+    seen: list[Minibatch] = []
+
+    def extra(mb: Minibatch) -> torch.Tensor:
+        seen.append(mb)
+        assert mb.out is not None and mb.out.messages.requires_grad
+        return 10.0 * mb.out.messages.pow(2).mean()
+
+    before = float(learner.policy.groups["speaker"].sets[0].enc.weight.detach().norm())
+    stats = train_iteration(learner, extra_loss=extra)
+    n_segments = 256 // CFG.segment_length
+    assert len(seen) == CFG.epochs * n_segments // CFG.segments_per_minibatch
+    assert seen[0].out.logits.shape == (CFG.segment_length, 8, 2, 2)
+    assert (
+        "extra_loss" in stats and float(learner.policy.groups["speaker"].sets[0].enc.weight.detach().norm()) != before
+    )
+
+
+def test_reward_function_replaces_the_env_reward() -> None:
+    env, policy, critic = _models("concat", 1)
+    calls: list[RolloutBuffer] = []
+
+    def zero_reward(buf: RolloutBuffer) -> torch.Tensor:
+        calls.append(buf)
+        assert not torch.is_grad_enabled()
+        return torch.zeros_like(buf.rewards)
+
+    learner = make_learner(env, policy, critic, CFG, 1)
+    stats = train_iteration(learner, reward_fn=zero_reward)
+    assert len(calls) == 1 and stats["env_reward"] > 0.0
+    norm = learner.normalizer
+    assert norm.count == 256 * 2 and norm.mean == 0.0 and norm.m2 == 0.0  # it saw only the zero rewards
+
+
+def test_training_is_deterministic_for_a_seed() -> None:
+    runs = [train_rl(*_models("attention", 2), CFG, 2, seed=2) for _ in range(2)]
+    for a, b in zip(*runs):
+        assert {k: v for k, v in a.items() if not k.startswith("time")} == {
+            k: v for k, v in b.items() if not k.startswith("time")
+        }
+
+
+def test_relay_is_solved_with_communication_and_not_without() -> None:
+    # Chance is exactly 0.5 without a channel (the listener's input does not depend on the symbol).
+    with_comm = summarize(train_rl(*_models("concat", 3), CFG, 12, seed=3), last=2)
+    without = summarize(train_rl(*_models("none", 3), CFG, 12, seed=3), last=3)
+    assert with_comm["env_reward"] > 0.9
+    assert abs(without["env_reward"] - 0.5) < 0.1
