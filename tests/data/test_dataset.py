@@ -79,7 +79,9 @@ def test_refuses_overwrite_without_force(demos: Demonstrations, tmp_path: Path) 
     assert load_demonstrations(path).equals(demos)
 
 
-def test_interrupted_write_leaves_nothing(demos: Demonstrations, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_interrupted_write_leaves_nothing(
+    demos: Demonstrations, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     real_write = ds._write
 
     def failing_write(f: h5py.File, d: Demonstrations) -> None:
@@ -199,25 +201,39 @@ def test_malformed_file_is_one_clear_error(case: str, good_file: Path, tmp_path:
     path = _copy(good_file, tmp_path)
     with h5py.File(path, "r+") as f:
         mutate(f)
+    ds._seal(path)  # as if a buggy writer had produced (and sealed) it, so validation, not the checksum, must catch it
     assert expected in _load_error(path)
 
 
 def test_truncated_file(good_file: Path, tmp_path: Path) -> None:
     path = _copy(good_file, tmp_path)
     data = path.read_bytes()
-    for keep in (len(data) // 2, len(data) - 100, 600):
+    for keep in (len(data) // 2, len(data) - 1, 600, 200):
         path.write_bytes(data[:keep])
-        assert "corrupt or truncated" in _load_error(path)
+        assert f"it has {keep} bytes but was written with {len(data)}" in _load_error(path)
 
 
-def test_flipped_data_byte_fails_checksum(good_file: Path, tmp_path: Path) -> None:
+@pytest.mark.parametrize("where", ["data", "header", "superblock"])
+def test_flipped_byte_fails_checksum(where: str, good_file: Path, tmp_path: Path) -> None:
     path = _copy(good_file, tmp_path)
     with h5py.File(path, "r") as f:
-        offset = f["agents/predator_0/obs"].id.get_chunk_info(0).byte_offset
+        data_offset = f["agents/predator_0/obs"].id.get_chunk_info(0).byte_offset
+    offset = {"data": data_offset + 3, "header": 300, "superblock": 512 + 9}[where]
     raw = bytearray(path.read_bytes())
-    raw[offset + 3] ^= 0xFF
+    raw[offset] ^= 0x10
     path.write_bytes(bytes(raw))
-    assert "corrupt" in _load_error(path)
+    assert "checksum mismatch" in _load_error(path)
+
+
+def test_unsealed_plain_hdf5_is_still_validated(demos: Demonstrations, tmp_path: Path) -> None:
+    """A file written by other tools (no teamgail header) loads when it follows the schema."""
+    path = tmp_path / "plain.h5"
+    with h5py.File(path, "w") as f:
+        ds._write(f, demos)
+    assert load_demonstrations(path).equals(demos)
+    with h5py.File(path, "r+") as f:
+        f["agents/predator_0/actions"][0] = 9
+    assert "action 9 outside [0, 5)" in _load_error(path)
 
 
 def test_not_hdf5_inputs(tmp_path: Path) -> None:
@@ -281,11 +297,13 @@ def test_in_memory_validation(demos: Demonstrations) -> None:
 _FIELDS = ["episodes/starts", "episodes/lengths", "steps/terminated", "steps/truncated"] + [
     f"agents/predator_{i}/{n}" for i in range(3) for n in ("obs", "actions", "rewards", "final_obs")
 ]
-_ATTRS = ["format", "schema_version", "env_id", "expert", "seed", "created", "teamgail_version"] + list(ds._JSON_ATTRS)
+_ATTRS = ["format", "schema_version", "env_id", "expert", "seed", "created", "teamgail_version", *ds._JSON_ATTRS]
 _VALUES = st.one_of(
     st.integers(-(2**40), 2**40),
     st.floats(allow_nan=True),
-    st.text(st.characters(exclude_characters="\x00", exclude_categories=("Cs",)), max_size=20),  # HDF5 strings cannot hold NUL
+    st.text(
+        st.characters(exclude_characters="\x00", exclude_categories=("Cs",)), max_size=20
+    ),  # HDF5 strings cannot hold NUL
     st.sampled_from(["[]", "{}", '["a"]', "[1, 2]", "null", "[[1]]", '{"a": NaN}']),
 )
 
@@ -322,9 +340,11 @@ def test_fuzzed_files_only_raise_dataset_error(data: st.DataObject, good_file: P
                 new = _mutate_array(f[name][()], data)
                 del f[name]
                 f.create_dataset(name, data=new)
+            ds._seal(path)
         elif how == "attr":
             with h5py.File(path, "r+") as f:
                 f.attrs[data.draw(st.sampled_from(_ATTRS))] = data.draw(_VALUES)
+            ds._seal(path)
         else:
             raw = bytearray(path.read_bytes())
             if how == "cut":

@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from teamgail.data.dataset import DatasetError, Demonstrations, DemoMeta
+from teamgail.data.dataset import DatasetError, DemoMeta, Demonstrations
 from teamgail.envs.registry import env_config, make_env
 from teamgail.errors import TeamGailError
 from teamgail.experts.base import TeamController
@@ -101,8 +101,10 @@ def _default_factory(spec: TeamSpec, num_envs: int, rng: np.random.Generator) ->
     except ModuleNotFoundError as e:
         if e.name != "teamgail.experts.registry":
             raise
-        raise TeamGailError("no expert heuristics are installed (teamgail.experts.registry); pass a controller.") from None
-    return make_expert(spec.env_id, num_envs, rng)
+        raise TeamGailError(
+            "no expert heuristics are installed (teamgail.experts.registry); pass a controller."
+        ) from None
+    return make_expert(spec.env_id, num_envs, rng, spec=spec)
 
 
 def collect_demonstrations(
@@ -140,7 +142,9 @@ def collect_demonstrations(
         kept.append(ep)
         total += ep.length
     cfg = dataclasses.asdict(env_config(env_id, **env_overrides))
-    meta = DemoMeta.for_spec(spec, expert=str(getattr(ctrl, "name", type(ctrl).__name__)), seed=int(seed), env_config=cfg)
+    meta = DemoMeta.for_spec(
+        spec, expert=str(getattr(ctrl, "name", type(ctrl).__name__)), seed=int(seed), env_config=cfg
+    )
     return demonstrations_from_episodes(kept, meta)
 
 

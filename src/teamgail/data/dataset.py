@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
+import re
 import tempfile
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
@@ -30,6 +32,11 @@ _SLACK_BYTES = 1 << 20
 # The HDF5 1.8 file format checksums all metadata (superblock, object headers, heaps, B-trees), so a
 # corrupted header is reported as an error instead of being parsed (pre-1.8 structures can crash the C library).
 _LIBVER = ("v108", "v108")
+# A 512-byte text header in the HDF5 user block seals the file: the whole-file SHA-256 is checked before
+# HDF5 parses anything, because some corrupted files hang or crash the HDF5 C library itself.
+_USERBLOCK = 512
+_SIGNATURE = b"\x89HDF\r\n\x1a\n"
+_HEADER = re.compile(rb"teamgail-demonstrations schema=(\d{1,6}) size=(\d{1,20}) sha256=([0-9a-f]{64})")
 _JSON_ATTRS = ("env_config", "agent_ids", "agent_classes", "obs_dims", "n_actions")
 _STR_ATTRS = ("env_id", "expert", "created", "teamgail_version")
 
@@ -82,7 +89,9 @@ class DemoMeta:
         _check_meta(self)
 
     @classmethod
-    def for_spec(cls, spec: TeamSpec, expert: str, seed: int | None, env_config: dict[str, Any] | None = None) -> DemoMeta:
+    def for_spec(
+        cls, spec: TeamSpec, expert: str, seed: int | None, env_config: dict[str, Any] | None = None
+    ) -> DemoMeta:
         """Metadata of a dataset for ``spec``'s team, stamped with the current time and package version."""
         dims = tuple(spec.cls(c).obs_dim for c in spec.agent_class)
         return cls(
@@ -246,20 +255,23 @@ def _check_arrays(d: Demonstrations) -> None:
     _require(np.array_equal(starts, tiled), "episode starts do not tile the steps (start[k+1] = start[k] + length[k]).")
     is_end = np.zeros(T, dtype=bool)
     is_end[starts + lengths - 1] = True
-    both = np.flatnonzero(term & d.truncated)
-    _require(both.size == 0, f"step {both[0] if both.size else 0} is marked both terminated and truncated.")
-    stray = np.flatnonzero((term | d.truncated) & ~is_end)
-    _require(stray.size == 0, f"step {stray[0] if stray.size else 0} is marked done but is not an episode's last step.")
-    open_end = np.flatnonzero(is_end & ~(term | d.truncated))
-    _require(open_end.size == 0, f"the episode ending at step {open_end[0] if open_end.size else 0} is not marked done.")
+    done = term | d.truncated
+    _no_steps(term & d.truncated, "step {} is marked both terminated and truncated.")
+    _no_steps(done & ~is_end, "step {} is marked done but is not an episode's last step.")
+    _no_steps(is_end & ~done, "the episode ending at step {} is not marked done.")
     for a, o, n in zip(m.agent_ids, m.obs_dims, m.n_actions):
-        _require(np.isfinite(_array(d.obs[a], f"obs of {a}", np.float32, (T, o))).all(), f"obs of {a} has NaN/inf values.")
-        _require(np.isfinite(_array(d.rewards[a], f"rewards of {a}", np.float32, (T,))).all(), f"rewards of {a} has NaN/inf values.")
-        fin = _array(d.final_obs[a], f"final_obs of {a}", np.float32, (K, o))
-        _require(np.isfinite(fin).all(), f"final_obs of {a} has NaN/inf values.")
+        floats = (("obs", d.obs, (T, o)), ("rewards", d.rewards, (T,)), ("final_obs", d.final_obs, (K, o)))
+        for name, arrays, shape in floats:
+            x = _array(arrays[a], f"{name} of {a}", np.float32, shape)
+            _require(bool(np.isfinite(x).all()), f"{name} of {a} has NaN/inf values.")
         act = _array(d.actions[a], f"actions of {a}", np.int64, (T,))
         bad = np.flatnonzero((act < 0) | (act >= n))
         _require(bad.size == 0, f"agent {a} has action {act[bad[0]] if bad.size else 0} outside [0, {n}).")
+
+
+def _no_steps(mask: np.ndarray, message: str) -> None:
+    bad = np.flatnonzero(mask)
+    _require(bad.size == 0, message.format(bad[0] if bad.size else 0))
 
 
 def check_spec(meta: DemoMeta, spec: TeamSpec) -> None:
@@ -297,10 +309,9 @@ def save_demonstrations(path: str | os.PathLike[str], demos: Demonstrations, for
     fd, tmp = tempfile.mkstemp(dir=p.parent, prefix=f".{p.name}.", suffix=".tmp")
     os.close(fd)
     try:
-        with h5py.File(tmp, "w", libver=_LIBVER) as f:
+        with h5py.File(tmp, "w", libver=_LIBVER, userblock_size=_USERBLOCK) as f:
             _write(f, demos)
-        with open(tmp, "rb+") as fh:  # make the bytes durable before the rename publishes them
-            os.fsync(fh.fileno())
+        _seal(Path(tmp))
         os.replace(tmp, p)
     except OSError as e:
         raise TeamGailError(f"could not write {p}: {e}.") from None
@@ -338,12 +349,11 @@ def load_demonstrations(path: str | os.PathLike[str], spec: TeamSpec | None = No
     _require(p.exists(), f"demonstration file {p} does not exist.")
     _require(not p.is_dir(), f"{p} is a directory, not a demonstration file.")
     try:
-        with open(p, "rb") as fh:
-            head = fh.read(8)
-        is_hdf5 = head == b"\x89HDF\r\n\x1a\n" or h5py.is_hdf5(p)  # the signature may sit at 512, 1024, ...
+        _check_seal(p)
     except OSError as e:
         raise DatasetError(f"{p} cannot be read ({e.strerror or e}).") from None
-    _require(is_hdf5, f"{p} is not an HDF5 file, so it is not a teamgail demonstration file.")
+    except DatasetError as e:
+        raise DatasetError(f"{p}: {e}") from None
     try:
         with h5py.File(p, "r") as f:
             demos = _read(f, p)
@@ -355,6 +365,46 @@ def load_demonstrations(path: str | os.PathLike[str], spec: TeamSpec | None = No
         detail = " ".join(str(e).split())  # h5py messages can span lines; the report must be one sentence
         raise DatasetError(f"{p} is corrupt or truncated and cannot be read ({type(e).__name__}: {detail}).") from None
     return demos
+
+
+def _header(size: int, digest: str) -> bytes:
+    text = f"{FORMAT} schema={SCHEMA_VERSION} size={size} sha256={digest}".encode()
+    return text.ljust(_USERBLOCK - 1, b" ") + b"\n"
+
+
+def _digest(path: Path) -> str:
+    """SHA-256 (hex) of everything after the user block."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        fh.seek(_USERBLOCK)
+        while chunk := fh.read(1 << 20):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _seal(path: Path) -> None:
+    """Write the header (size and checksum) into the user block of a finished file, and fsync it."""
+    header = _header(path.stat().st_size, _digest(path))
+    with open(path, "rb+") as fh:
+        fh.write(header)
+        fh.flush()
+        os.fsync(fh.fileno())  # the bytes must be durable before the rename publishes them
+
+
+def _check_seal(p: Path) -> None:
+    """Verify a sealed file's size and checksum; a plain HDF5 file (signature at byte 0) is let through unchecked."""
+    with open(p, "rb") as fh:
+        head = fh.read(_USERBLOCK + len(_SIGNATURE))
+    if head.startswith(_SIGNATURE):
+        return  # written by another tool without our header: HDF5 and the validation below still apply
+    m = _HEADER.match(head)
+    _require(m is not None, "it is not an HDF5 file with a teamgail header, so it is not a demonstration file.")
+    version, size = int(m.group(1)), int(m.group(2))
+    _require(version <= SCHEMA_VERSION, f"schema version {version} is newer than this teamgail reads; upgrade it.")
+    actual = p.stat().st_size
+    _require(actual == size, f"the file is truncated or padded: it has {actual} bytes but was written with {size}.")
+    ok = head[:_USERBLOCK] == _header(size, m.group(3).decode()) and head[_USERBLOCK:] == _SIGNATURE
+    _require(ok and _digest(p) == m.group(3).decode(), "checksum mismatch: the file is corrupt.")
 
 
 def _read(f: h5py.File, p: Path) -> Demonstrations:

@@ -21,7 +21,8 @@ def summarize(demos: Demonstrations) -> str:
         f"schema version: {m.schema_version}",
         f"episodes:       {demos.num_episodes}",
         f"steps:          {demos.num_steps}",
-        f"episode length: {lengths.mean():.2f} ± {lengths.std():.2f} (min {lengths.min():.0f}, max {lengths.max():.0f})",
+        f"episode length: {lengths.mean():.2f} ± {lengths.std():.2f} "
+        f"(min {lengths.min():.0f}, max {lengths.max():.0f})",
         f"success rate:   {demos.success.mean():.3f}",
         "agents:",
     ]
