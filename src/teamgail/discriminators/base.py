@@ -1,0 +1,184 @@
+"""The discriminator contract, the BCE-with-logits loss and the one trainer shared by every variant (§4.2, Eq. 2).
+
+A discriminator maps a batch of whole-team transitions to one logit per agent, expert high:
+``forward(obs {class: [..., N_c, O_c]}, actions long [..., N]) -> logits [..., N]`` in canonical
+agent order. Variants (``local``, ``central``, ``mixed``) only assemble their inputs; the loss,
+the optimiser and the step loop live here, once.
+
+Loss (DESIGN "Losses", the corrected form of the thesis' misprinted Eq. 2):
+``L_D = mean_i [ E_expert softplus(-ℓ_i) + E_policy softplus(ℓ_i) ]``, i.e. the binary cross
+entropy with logits with target 1 for expert and 0 for policy transitions.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import ClassVar, NamedTuple
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from teamgail.errors import TeamGailError
+from teamgail.spaces import TeamSpec
+
+
+class Transitions(NamedTuple):
+    """A batch of whole-team transitions (one row = one time step of one team)."""
+
+    obs: dict[str, Tensor]
+    """{class: [B, N_c, O_c]} observations the actions were taken on."""
+    actions: Tensor
+    """long [B, N] joint actions in canonical agent order."""
+
+
+Sampler = Callable[[int], tuple[dict[str, Tensor], Tensor]]
+"""``sampler(batch)`` -> (obs {class: [batch, N_c, O_c]}, actions long [batch, N]); a ``Transitions`` fits."""
+
+
+def mlp(in_dim: int, hidden: int, out_dim: int = 1) -> nn.Sequential:
+    """The 2-layer ReLU MLP (hidden-hidden) of every discriminator head (DESIGN "Model": MLP 64-64)."""
+    return nn.Sequential(
+        nn.Linear(in_dim, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, out_dim)
+    )
+
+
+def one_hot_actions(spec: TeamSpec, actions: Tensor, dtype: torch.dtype) -> dict[str, Tensor]:
+    """Per class the one-hot actions {class: [..., N_c, A_c]} of actions long [..., N]."""
+    return {c.name: F.one_hot(actions[..., spec.class_slices[c.name]], c.n_actions).to(dtype) for c in spec.classes}
+
+
+class Discriminator(nn.Module):
+    """Base of the variants: ``forward(obs, actions) -> logits [..., N]``, expert high, canonical agent order."""
+
+    logits_expert_is_high: ClassVar[bool] = True
+    """Sign convention: a large logit means "this transition looks like the expert's"."""
+    trainable: bool
+    """False for the ``control`` method: the network stays at its random initialisation (see ``__init__``)."""
+
+    def __init__(self, spec: TeamSpec) -> None:
+        super().__init__()
+        self.spec = spec
+        self.trainable = True
+
+    def forward(self, obs: dict[str, Tensor], actions: Tensor) -> Tensor:  # pragma: no cover - abstract
+        """obs {class: [..., N_c, O_c]}, actions long [..., N] -> logits [..., N] (expert high)."""
+        raise NotImplementedError
+
+
+def discriminator_loss(logits_expert: Tensor, logits_policy: Tensor) -> Tensor:
+    """L_D = mean_i [E_expert softplus(-ℓ_i) + E_policy softplus(ℓ_i)]: logits [B, N] each -> scalar.
+
+    ``binary_cross_entropy_with_logits`` is exactly softplus(-ℓ) for target 1 and softplus(ℓ) for
+    target 0, computed stably (finite at any saturation, unlike log(sigmoid(ℓ))).
+    """
+    expert = F.binary_cross_entropy_with_logits(logits_expert, torch.ones_like(logits_expert))
+    policy = F.binary_cross_entropy_with_logits(logits_policy, torch.zeros_like(logits_policy))
+    # With equal agent counts per row the mean over (B, N) equals mean_i of the per-agent means.
+    return expert + policy
+
+
+def transition_sampler(obs: dict[str, Tensor], actions: Tensor, generator: torch.Generator) -> Sampler:
+    """A sampler over a pool of transitions: obs {class: [..., N_c, O_c]}, actions long [..., N] (any lead dims).
+
+    It walks a random permutation of the pool and draws a fresh one when exhausted, so
+    ``pool_size // batch`` draws visit every transition once (DESIGN step 3 over a rollout).
+    """
+    n_agents = actions.shape[-1]
+    flat_actions = actions.reshape(-1, n_agents)
+    flat_obs = {k: v.reshape(-1, *v.shape[-2:]) for k, v in obs.items()}
+    size = flat_actions.shape[0]
+    if size == 0:
+        raise TeamGailError("transition_sampler got an empty pool of transitions; collect some first.")
+    state = {"perm": torch.randperm(size, generator=generator), "pos": 0}
+
+    def sample(batch: int) -> Transitions:
+        parts, need = [], batch
+        while need > 0:
+            if state["pos"] >= size:
+                state["perm"], state["pos"] = torch.randperm(size, generator=generator), 0
+            take = state["perm"][state["pos"] : state["pos"] + need]
+            state["pos"] += take.numel()
+            parts.append(take)
+            need -= take.numel()
+        idx = torch.cat(parts)
+        return Transitions({k: v[idx] for k, v in flat_obs.items()}, flat_actions[idx])
+
+    return sample
+
+
+def steps_per_rollout(rollout_steps: int, batch: int = 128) -> int:
+    """Discriminator steps per iteration, ``rollout_steps // batch`` (at least 1; DESIGN step 3)."""
+    return max(1, rollout_steps // batch)
+
+
+class DiscriminatorTrainer:
+    """One Adam over a discriminator's parameters and the BCE step loop shared by every variant.
+
+    With ``disc.trainable`` False (the ``control`` kind) no optimiser is built and ``train`` makes
+    no update and needs no demonstrations: the rewards then come from the random initial network,
+    which measures what the per-step cost of ``log D`` (the termination bias) achieves alone.
+    """
+
+    def __init__(self, disc: Discriminator, lr: float, generator: torch.Generator | None = None) -> None:
+        """``lr``: Adam learning rate (thesis 1e-5, central 1e-3); ``generator`` feeds ``sampler``."""
+        if lr <= 0:
+            raise TeamGailError(f"the discriminator learning rate must be positive, got {lr}.")
+        self.disc = disc
+        self.generator = generator if generator is not None else torch.Generator().manual_seed(0)
+        params = [p for p in disc.parameters() if p.requires_grad]
+        self.optimizer = torch.optim.Adam(params, lr=lr) if disc.trainable and params else None
+
+    def sampler(self, obs: dict[str, Tensor], actions: Tensor) -> Sampler:
+        """``transition_sampler`` over the given pool, driven by this trainer's generator."""
+        return transition_sampler(obs, actions, self.generator)
+
+    def step(
+        self, policy_batch: tuple[dict[str, Tensor], Tensor], expert_batch: tuple[dict[str, Tensor], Tensor]
+    ) -> dict[str, Tensor]:
+        """One Adam step on L_D for a policy and an expert batch (obs, actions); returns detached stats."""
+        if self.optimizer is None:
+            raise TeamGailError("this discriminator is not trainable (the control method); do not call step().")
+        self.disc.train()
+        logits_policy = self.disc(*policy_batch)
+        logits_expert = self.disc(*expert_batch)
+        loss = discriminator_loss(logits_expert, logits_policy)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        return _stats(loss, logits_expert, logits_policy)
+
+    def train(
+        self, policy_sampler: Sampler, expert_sampler: Sampler | None, n_steps: int, batch: int = 128
+    ) -> dict[str, float]:
+        """``n_steps`` steps of ``batch`` policy + ``batch`` expert transitions; mean stats, keys ``disc_*``.
+
+        Call it with ``n_steps = steps_per_rollout(rollout_steps, batch)`` once per iteration. For
+        the control method it only reports the mean policy logit of one batch (no update).
+        """
+        if self.optimizer is None:
+            with torch.no_grad():
+                logit = self.disc(*policy_sampler(batch)).mean()
+            return {"disc_steps": 0.0, "disc_logit_policy": float(logit)}
+        if expert_sampler is None:
+            raise TeamGailError("training a discriminator needs demonstrations (an expert sampler).")
+        totals: dict[str, Tensor] = {}
+        for _ in range(n_steps):
+            stats = self.step(policy_sampler(batch), expert_sampler(batch))
+            for k, v in stats.items():
+                totals[k] = totals[k] + v if k in totals else v
+        out = {k: float(v) / max(n_steps, 1) for k, v in totals.items()}
+        out["disc_steps"] = float(n_steps)
+        return out
+
+
+@torch.no_grad()
+def _stats(loss: Tensor, logits_expert: Tensor, logits_policy: Tensor) -> dict[str, Tensor]:
+    """Loss, accuracies (expert classified expert: ℓ > 0; policy classified policy: ℓ < 0) and mean logits."""
+    return {
+        "disc_loss": loss.detach(),
+        "disc_acc_expert": (logits_expert > 0).float().mean(),
+        "disc_acc_policy": (logits_policy < 0).float().mean(),
+        "disc_logit_expert": logits_expert.mean(),
+        "disc_logit_policy": logits_policy.mean(),
+    }

@@ -1,0 +1,136 @@
+"""The shared trainer: BCE with logits (values, stability), learning on separable data, sampler, control kind."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+import torch.nn.functional as F
+from disc_helpers import TRAINED_KINDS, random_actions, random_obs
+
+from teamgail.discriminators import (
+    DiscriminatorTrainer,
+    Transitions,
+    discriminator_loss,
+    make_discriminator,
+    steps_per_rollout,
+    transition_sampler,
+)
+from teamgail.errors import TeamGailError
+from teamgail.spaces import TeamSpec
+
+
+def _pool(
+    spec: TeamSpec, size: int, shift: float, gen: torch.Generator
+) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+    """Transitions whose observations are N(shift, 1) and whose actions are 0 (shift < 0) or uniform."""
+    obs = {k: v + shift for k, v in random_obs(spec, (size,), gen).items()}
+    actions = random_actions(spec, (size,), gen) if shift > 0 else torch.zeros(size, spec.n_agents, dtype=torch.long)
+    return obs, actions
+
+
+def test_loss_matches_the_per_agent_formula() -> None:
+    gen = torch.Generator().manual_seed(0)
+    le, lp = torch.randn(32, 4, generator=gen) * 3, torch.randn(32, 4, generator=gen) * 3
+    naive = torch.stack(
+        [-torch.log(torch.sigmoid(le[:, i])).mean() - torch.log(1 - torch.sigmoid(lp[:, i])).mean() for i in range(4)]
+    ).mean()
+    torch.testing.assert_close(discriminator_loss(le, lp), naive)
+
+
+@pytest.mark.parametrize("scale", [100.0, 1e4, 1e30])
+def test_loss_and_gradient_finite_when_saturated(scale: float) -> None:
+    right = discriminator_loss(torch.full((4, 3), scale), torch.full((4, 3), -scale))
+    assert 0.0 <= float(right) < 1e-30
+    le = torch.full((4, 3), -scale, requires_grad=True)
+    lp = torch.full((4, 3), scale, requires_grad=True)
+    wrong = discriminator_loss(le, lp)
+    wrong.backward()
+    assert torch.isfinite(wrong) and wrong.detach().item() == pytest.approx(2 * scale, rel=1e-6)
+    assert torch.isfinite(le.grad).all() and torch.isfinite(lp.grad).all()
+    assert (le.grad < 0).all() and (lp.grad > 0).all()  # push expert up, policy down
+
+
+@pytest.mark.parametrize("kind", TRAINED_KINDS)
+def test_loss_decreases_on_separable_data(kind: str, hetero: TeamSpec) -> None:
+    gen = torch.Generator().manual_seed(1)
+    disc = make_discriminator(kind, hetero, hidden=32, generator=gen)
+    trainer = DiscriminatorTrainer(disc, lr=3e-3, generator=gen)
+    policy = trainer.sampler(*_pool(hetero, 512, -0.5, gen))
+    expert = trainer.sampler(*_pool(hetero, 512, 0.5, gen))
+    first = trainer.train(policy, expert, n_steps=2, batch=64)
+    trainer.train(policy, expert, n_steps=40, batch=64)
+    last = trainer.train(policy, expert, n_steps=4, batch=64)
+    assert last["disc_loss"] < 0.3 * first["disc_loss"], (first, last)
+    assert last["disc_acc_expert"] > 0.95 and last["disc_acc_policy"] > 0.95
+    assert last["disc_logit_expert"] > 0 > last["disc_logit_policy"]
+    assert last["disc_steps"] == 4
+
+
+def test_step_stats_from_known_logits(hetero: TeamSpec) -> None:
+    gen = torch.Generator().manual_seed(2)
+    disc = make_discriminator("central", hetero, hidden=8, generator=gen)
+    trainer = DiscriminatorTrainer(disc, lr=1e-3, generator=gen)
+    batch = Transitions(random_obs(hetero, (16,), gen), random_actions(hetero, (16,), gen))
+    with torch.no_grad():
+        logit = disc(*batch)
+    stats = trainer.step(batch, batch)  # the same data on both sides: accuracies sum to 1
+    assert float(stats["disc_acc_expert"] + stats["disc_acc_policy"]) == pytest.approx(1.0)
+    assert float(stats["disc_logit_expert"]) == pytest.approx(float(logit.mean()), abs=1e-6)
+    assert float(stats["disc_loss"]) == pytest.approx(float(discriminator_loss(logit, logit)), abs=1e-6)
+
+
+def test_one_step_changes_only_the_discriminator(hetero: TeamSpec) -> None:
+    gen = torch.Generator().manual_seed(3)
+    disc = make_discriminator("mixed", hetero, hidden=8, generator=gen)
+    before = [p.detach().clone() for p in disc.parameters()]
+    trainer = DiscriminatorTrainer(disc, lr=1e-2, generator=gen)
+    trainer.step(_pool(hetero, 32, -0.5, gen), _pool(hetero, 32, 0.5, gen))
+    assert all(not torch.equal(b, p) for b, p in zip(before, disc.parameters()))
+
+
+def test_sampler_visits_every_transition_once_per_pass() -> None:
+    obs = {"a": torch.arange(40, dtype=torch.float32).reshape(4, 10, 1, 1)}  # lead dims [T=4, E=10]
+    actions = torch.arange(40).reshape(4, 10, 1)
+    sample = transition_sampler(obs, actions, torch.Generator().manual_seed(0))
+    seen = torch.cat([sample(8).actions.flatten() for _ in range(5)])
+    assert sorted(seen.tolist()) == list(range(40))
+    batch = sample(13)  # crosses into a fresh permutation
+    assert batch.obs["a"].shape == (13, 1, 1) and torch.equal(batch.obs["a"].flatten().long(), batch.actions.flatten())
+    again = transition_sampler(obs, actions, torch.Generator().manual_seed(0))
+    assert torch.equal(again(8).actions, transition_sampler(obs, actions, torch.Generator().manual_seed(0))(8).actions)
+
+
+def test_steps_per_rollout() -> None:
+    assert steps_per_rollout(4096) == 32
+    assert steps_per_rollout(100) == 1
+
+
+def test_control_kind_never_trains_and_needs_no_demos(hetero: TeamSpec) -> None:
+    gen = torch.Generator().manual_seed(4)
+    disc = make_discriminator("control", hetero, hidden=8, generator=gen)
+    assert not disc.trainable
+    before = [p.detach().clone() for p in disc.parameters()]
+    trainer = DiscriminatorTrainer(disc, lr=1e-3, generator=gen)
+    stats = trainer.train(trainer.sampler(*_pool(hetero, 64, 0.0, gen)), None, n_steps=5)
+    assert stats["disc_steps"] == 0 and "disc_logit_policy" in stats
+    assert all(torch.equal(b, p) for b, p in zip(before, disc.parameters()))
+    with pytest.raises(TeamGailError):
+        trainer.step(_pool(hetero, 4, 0.0, gen), _pool(hetero, 4, 0.0, gen))
+
+
+def test_trained_kind_requires_demos_and_positive_lr(hetero: TeamSpec) -> None:
+    gen = torch.Generator().manual_seed(5)
+    disc = make_discriminator("local", hetero, hidden=8, generator=gen)
+    with pytest.raises(TeamGailError):
+        DiscriminatorTrainer(disc, lr=0.0)
+    trainer = DiscriminatorTrainer(disc, lr=1e-3, generator=gen)
+    with pytest.raises(TeamGailError):
+        trainer.train(trainer.sampler(*_pool(hetero, 8, 0.0, gen)), None, n_steps=1)
+
+
+def test_bce_is_binary_cross_entropy_on_probabilities() -> None:
+    le, lp = torch.tensor([[0.3, -1.2]]), torch.tensor([[2.0, 0.1]])
+    bce = F.binary_cross_entropy(torch.sigmoid(le), torch.ones_like(le)) + F.binary_cross_entropy(
+        torch.sigmoid(lp), torch.zeros_like(lp)
+    )
+    torch.testing.assert_close(discriminator_loss(le, lp), bce)
