@@ -7,13 +7,13 @@ import json
 import math
 import os
 import re
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import h5py
 import numpy as np
 
+from teamgail.atomic import atomic_path
 from teamgail.data.demonstrations import (
     FORMAT,
     SCHEMA_VERSION,
@@ -67,18 +67,13 @@ def save_demonstrations(path: str | os.PathLike[str], demos: Demonstrations, for
     if not p.parent.is_dir():
         raise TeamGailError(f"the directory {p.parent} does not exist; create it first.")
     validate_demonstrations(demos)
-    fd, tmp = tempfile.mkstemp(dir=p.parent, prefix=f".{p.name}.", suffix=".tmp")
-    os.close(fd)
     try:
-        with h5py.File(tmp, "w", libver=_LIBVER, userblock_size=_USERBLOCK) as f:
-            _write(f, demos)
-        _seal(Path(tmp))
-        os.replace(tmp, p)
+        with atomic_path(p) as tmp:
+            with h5py.File(tmp, "w", libver=_LIBVER, userblock_size=_USERBLOCK) as f:
+                _write(f, demos)
+            _seal(tmp)
     except OSError as e:
         raise TeamGailError(f"could not write {p}: {e}.") from None
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
     return p
 
 

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 from pathlib import Path
 from typing import Protocol
 
@@ -12,6 +11,7 @@ import imageio.v3 as iio
 import numpy as np
 from PIL import Image, ImageDraw
 
+from teamgail.atomic import atomic_path
 from teamgail.envs.base import BatchedEnv, GridFrame, Obs
 from teamgail.errors import TeamGailError
 
@@ -189,14 +189,8 @@ def write_gif(frames: list[np.ndarray], path: str | os.PathLike[str], fps: int =
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     stack = np.stack([np.asarray(f, dtype=np.uint8) for f in frames])
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp.gif")
-    os.close(fd)
-    try:
+    with atomic_path(path, suffix=".tmp.gif") as tmp:  # readers never see a half-written file
         iio.imwrite(tmp, stack, extension=".gif", duration=1000 / fps, loop=0)
-        os.replace(tmp, path)  # readers never see a half-written file
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     return path
 
 

@@ -47,5 +47,5 @@ def render_run(run_dir: Path, out: Path, seed: int, greedy: bool = False, fps: i
     policy.eval()
     with torch.no_grad():
         frames = record_episode(env, PolicyController(policy, 1, seed, greedy), seed=seed)
-    write_gif([render_rgb(f) for f in frames], out, fps=fps)
+    write_gif([render_rgb(f, cell=48) for f in frames], out, fps=fps)
     return len(frames)

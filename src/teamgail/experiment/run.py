@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from teamgail.algos.trainer import Learner, train_iteration
+from teamgail.atomic import write_text
 from teamgail.errors import TeamGailError
 from teamgail.experiment.build import build_env, build_learner
 from teamgail.experiment.checkpoint import learner_state, load_checkpoint, restore_learner, save_checkpoint
@@ -40,16 +41,6 @@ def default_run_dir(cfg: TrainConfig) -> Path:
     return Path("runs") / f"{cfg.env}-{cfg.method}-seed{cfg.seed}"
 
 
-def write_atomic(path: Path, text: str) -> None:
-    """Write text to a temporary sibling, fsync, rename (never a half-written file at ``path``)."""
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    with open(tmp, "w") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
 def train(
     config: TrainConfig, seed: int | None = None, run_dir: Path | None = None, progress: bool = False
 ) -> dict[str, Any]:
@@ -59,7 +50,7 @@ def train(
     if (run_dir / "config.json").exists():
         raise TeamGailError(f"run directory {run_dir} already holds a run; resume it with --resume or pick --out.")
     _make_dir(run_dir)
-    write_atomic(run_dir / "config.json", json.dumps(to_dict(cfg), indent=2) + "\n")
+    write_text(run_dir / "config.json", json.dumps(to_dict(cfg), indent=2) + "\n")
     return _run(cfg, run_dir, build_learner(cfg), progress)
 
 
@@ -115,7 +106,7 @@ def _run(cfg: TrainConfig, run_dir: Path, learner: Learner, progress: bool) -> d
         bar.close()
         writer.close()
     summary = summarize_run(cfg, run_dir, time.perf_counter() - t0)
-    write_atomic(run_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
+    write_text(run_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
     return summary
 
 
@@ -164,7 +155,7 @@ class MetricsFile:
                 w = csv.DictWriter(buf, fieldnames=self.fields)
                 w.writeheader()
                 w.writerows(rows)
-            write_atomic(path, buf.getvalue())
+            write_text(path, buf.getvalue())
 
     @staticmethod
     def read(path: Path) -> list[dict[str, str]]:

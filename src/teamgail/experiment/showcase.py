@@ -22,7 +22,7 @@ def expert_gif(env_id: str, out: Path, team: str = "expert", seed: int = 0, fps:
     rng = np.random.default_rng(seed)
     ctrl = make_expert(env_id, 1, rng) if team == "expert" else RandomController(env.spec, 1, rng)
     frames = record_episode(env, ctrl, seed=seed)
-    write_gif([render_rgb(f) for f in frames], out, fps=fps)
+    write_gif([render_rgb(f, cell=48) for f in frames], out, fps=fps)
     return len(frames)
 
 
