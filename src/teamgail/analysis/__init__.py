@@ -1,0 +1,1 @@
+"""Analysis of finished runs: statistics and figures that read run files only."""
