@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import NamedTuple
 
 import numpy as np
@@ -75,8 +76,9 @@ class BatchedEnv(ABC):
         self.final_frames: dict[int, GridFrame] = {}
         """Copy index -> frame of its final state, for the copies that finished in the last ``step``."""
 
-    @property
+    @cached_property
     def _n_actions_u(self) -> np.ndarray:
+        """Action counts [N] as uint64 (spec is fixed once built, so computed once)."""
         return self.spec.n_actions.astype(np.uint64)
 
     # --- hooks -----------------------------------------------------------------------------

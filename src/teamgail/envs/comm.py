@@ -86,4 +86,3 @@ class DiscreteComm(BatchedEnv):
 
     def frame(self, e: int = 0) -> GridFrame:
         return self.inner.frame(e)
-

@@ -118,12 +118,12 @@ class FireCommander(BatchedEnv):
         burning = s["burning"].reshape(e_count, -1)  # a view: writes go to s["burning"]
         # Step 2: every agent pays -0.1 per burning cell, counted before any action.
         base = FIRE_PENALTY * burning.sum(-1)
-        # Step 3: perception agents move; out-of-bounds moves are no-ops (next_cell keeps the cell).
-        s["perc"] = self.tables.next_cell[s["perc"], actions[:, :p]]
+        # Step 3: perception agents move; out-of-bounds moves are no-ops (the move table keeps the cell).
+        s["perc"] = self.tables.move(s["perc"], actions[:, :p])
         # Step 4: action agents extinguish (action 5 moves nowhere) or move.
         act_actions = actions[:, p:]
         bonus, front_out = self._extinguish(s["act"], act_actions == EXTINGUISH, burning)
-        s["act"] = self.tables.next_cell[s["act"], act_actions]
+        s["act"] = self.tables.move(s["act"], act_actions)
         # Reward reading: the reference adds the bonus to the step-2 penalty (ENVS.md §4.1 steps 2, 4, 5 are
         # applied in sequence, "gets +10"), unlike HetNet, whose COMBINED reward *sets* it to +10 (ENVS.md §4.2).
         # Step 5: every perception agent gets +10 once if any front was put out this step.
@@ -193,7 +193,7 @@ class FireCommander(BatchedEnv):
         return {
             "perception": perception,
             # Blind action agents observe only their own normalised position (ENVS.md §4.1).
-            "action": self.tables.pos[s["act"]],
+            "action": self.tables.positions(s["act"]),
         }
 
     def frame(self, e: int = 0) -> GridFrame:

@@ -96,6 +96,7 @@ class GridTables:
         inside = ((target >= 0) & (target < size)).all(-1)
         # next_cell[c, a]: the cell reached from c by action a; walls make the move a no-op.
         self.next_cell = np.where(inside, target[..., 1] * size + target[..., 0], cells[:, None])
+        self._next_flat = np.ascontiguousarray(self.next_cell).reshape(-1)
         self.xy = xy
         self.pos = norm_pos(xy, size)  # [N², 2] float32
         self._bases: dict[tuple[int, int, int], np.ndarray] = {}
@@ -118,6 +119,14 @@ class GridTables:
             rel[rows[ok], self.window_cells[ok]] = w[ok]
             self.rel_index = rel[:, :n_cells]
             self._rel_flat = np.ascontiguousarray(self.rel_index).reshape(-1)
+
+    def move(self, cells: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """Cells after actions (walls are no-ops): cells, actions int [...] -> int [...] (one flat gather)."""
+        return self._next_flat.take(cells * len(DELTA) + actions)
+
+    def positions(self, cells: np.ndarray) -> np.ndarray:
+        """Normalised positions float32 [..., 2] of cells [...] (the blind agents' whole observation)."""
+        return np.take(self.pos, cells, axis=0)
 
     def observe(
         self,

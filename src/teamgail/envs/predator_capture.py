@@ -64,25 +64,27 @@ class PredatorCapture(BatchedEnv):
         s, p = self.state, self.config.n_predators
         prey = s["prey"][:, None]
         pred_act, cap_act = actions[:, :p], actions[:, p:]
-        next_cell = self.tables.next_cell
 
+        reward = np.full(actions.shape, STEP_PENALTY, dtype=np.float32)
         # Predators follow the PP rule: frozen once on the prey, 0 there, -0.05 elsewhere (ENVS.md §3.1 step 2).
-        s["pred"] = np.where(s["pred"] == prey, s["pred"], next_cell[s["pred"], pred_act])
-        pred_on = s["pred"] == prey
-        pred_reward = np.where(pred_on, np.float32(0.0), STEP_PENALTY)
+        pred = s["pred"]
+        pred = s["pred"] = np.where(pred == prey, pred, self.tables.move(pred, pred_act))
+        pred_on = pred == prey
+        reward[:, :p][pred_on] = 0.0
 
         # Capture agents (step 3): one on the prey is frozen whatever it does, and pressing 5 there captures.
         # Action 5 elsewhere moves nowhere (a no-op); arriving on the prey changes no reward.
-        cap_on = s["cap"] == prey
-        newly = cap_on & ~s["captured"] & (cap_act == CAPTURE)
-        cap_reward = np.where(cap_on & s["captured"], np.float32(0.0), STEP_PENALTY)
-        cap_reward = np.where(newly, CAPTURE_REWARD, cap_reward)
-        s["captured"] = s["captured"] | newly
-        s["cap"] = np.where(cap_on, s["cap"], next_cell[s["cap"], cap_act])
+        cap, captured = s["cap"], s["captured"]
+        cap_on = cap == prey
+        newly = cap_on & (cap_act == CAPTURE) & ~captured
+        cap_reward = reward[:, p:]
+        cap_reward[cap_on & captured] = 0.0
+        cap_reward[newly] = CAPTURE_REWARD
+        captured |= newly
+        s["cap"] = np.where(cap_on, cap, self.tables.move(cap, cap_act))
 
-        reward = np.concatenate([pred_reward, cap_reward], axis=1).astype(np.float32)
         # Done when every capture agent has captured and every predator stands on the prey.
-        terminated = s["captured"].all(-1) & pred_on.all(-1)
+        terminated = captured.all(-1) & pred_on.all(-1)
         return reward, terminated
 
     def _observe(self, idx: np.ndarray | None = None) -> Obs:
@@ -92,7 +94,7 @@ class PredatorCapture(BatchedEnv):
         return {
             "predator": self.tables.observe(pred, entities, oob_channel=3),
             # Blind capture agents observe only their own normalised position (ENVS.md §3.1).
-            "capture": self.tables.pos[cap],
+            "capture": self.tables.positions(cap),
         }
 
     def frame(self, e: int = 0) -> GridFrame:

@@ -47,7 +47,7 @@ class PredatorPrey(BatchedEnv):
         s = self.state
         prey = s["prey"][:, None]
         # A predator already on the prey is frozen (its action ignored); reward 0 on the prey, -0.05 elsewhere.
-        moved = self.tables.next_cell[s["pred"], actions]
+        moved = self.tables.move(s["pred"], actions)
         s["pred"] = np.where(s["pred"] == prey, s["pred"], moved)
         on_prey = s["pred"] == prey
         reward = np.where(on_prey, np.float32(0.0), STEP_PENALTY)

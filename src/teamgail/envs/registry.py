@@ -49,11 +49,25 @@ ENVS: dict[str, EnvEntry] = {
         "fire_commander", "FireCommander", "easy", size=5, n_perception=2, n_action=1, vision=1, n_fires=1, max_steps=80
     ),
     "fc-10x10": _entry(
-        "fire_commander", "FireCommander", "medium", size=10, n_perception=3, n_action=3, vision=1, n_fires=1,
+        "fire_commander",
+        "FireCommander",
+        "medium",
+        size=10,
+        n_perception=3,
+        n_action=3,
+        vision=1,
+        n_fires=1,
         max_steps=80,
     ),
     "fc-20x20": _entry(
-        "fire_commander", "FireCommander", "hard", size=20, n_perception=6, n_action=4, vision=2, n_fires=1,
+        "fire_commander",
+        "FireCommander",
+        "hard",
+        size=20,
+        n_perception=6,
+        n_action=4,
+        vision=2,
+        n_fires=1,
         max_steps=80,
     ),
 }
