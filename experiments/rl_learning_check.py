@@ -1,0 +1,46 @@
+"""Learning check of the learner (issue 3): `rl` with the differentiable channel on pp-5x5 for 2M env steps.
+
+Resumable: finished seeds are skipped, killed ones resumed from their checkpoint. Run dirs go to
+results/rl-pp-5x5/seedS (metrics.csv, config.json and summary.json are committed; checkpoints and
+TensorBoard events are not). Prints the final evaluation per seed and their mean.
+
+    .venv/bin/python experiments/rl_learning_check.py [--seeds 0 1 2] [--env-steps 2000000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+from teamgail.experiment.config import TrainConfig
+from teamgail.experiment.run import resume, train
+
+
+def main() -> None:
+    """Train (or resume) every seed, then print the table."""
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--seeds", nargs="*", type=int, default=[0, 1, 2])
+    parser.add_argument("--env-steps", type=int, default=2_000_000)
+    parser.add_argument("--env", default="pp-5x5")
+    parser.add_argument("--out", type=Path, default=Path("results"))
+    args = parser.parse_args()
+    cfg = TrainConfig(env=args.env, method="rl", iterations=math.ceil(args.env_steps / 4096), eval_every=10)
+    rows = []
+    for seed in args.seeds:
+        run_dir = args.out / f"rl-{args.env}" / f"seed{seed}"
+        if (run_dir / "summary.json").exists():
+            summary = json.loads((run_dir / "summary.json").read_text())
+        elif (run_dir / "config.json").exists():
+            summary = resume(run_dir, progress=True)
+        else:
+            summary = train(cfg, seed=seed, run_dir=run_dir, progress=True)
+        rows.append(summary)
+        print(json.dumps(summary), flush=True)
+    finals = [r["final_eval_mean_steps"] for r in rows]
+    print(f"{args.env} rl: final eval steps per episode {finals}; mean {sum(finals) / len(finals):.2f}")
+
+
+if __name__ == "__main__":
+    main()
