@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from teamgail.algos.imitation import Imitation
 from teamgail.algos.rollout import RolloutCarry
 from teamgail.algos.trainer import Learner
 from teamgail.atomic import atomic_path
@@ -68,6 +69,27 @@ def restore_learner(learner: Learner, state: dict[str, Any]) -> None:
         raise CheckpointError(f"checkpoint does not match this run's config ({type(err).__name__}: {err}).") from None
 
 
+def run_state(learner: Learner, imitation: Imitation | None) -> dict[str, Any]:
+    """``learner_state`` plus, for imitation runs, the discriminator, its optimiser, reverse model and samplers."""
+    state = learner_state(learner)
+    if imitation is not None:
+        state["imitation"] = imitation.state_dict()
+    return state
+
+
+def restore_run(learner: Learner, imitation: Imitation | None, state: dict[str, Any]) -> None:
+    """Load ``run_state`` output into a freshly built learner (and Imitation) of the same config."""
+    restore_learner(learner, state)
+    if imitation is None:
+        if "imitation" in state:
+            raise CheckpointError("checkpoint holds imitation state but this run's method has none.")
+        return
+    try:
+        imitation.load_state_dict(state["imitation"])
+    except (KeyError, RuntimeError, ValueError, TypeError, TeamGailError) as err:
+        raise CheckpointError(f"checkpoint does not match this run's imitation config ({err}).") from None
+
+
 def save_checkpoint(path: Path, state: dict[str, Any]) -> None:
     """Write atomically: a temporary file in the same directory, fsync, then rename over ``path``."""
     path = Path(path)
@@ -84,7 +106,9 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
     if path.is_dir():
         raise CheckpointError(f"checkpoint {path} is a directory, not a file.")
     try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
+        with warnings.catch_warnings():  # torch warns about foreign pickle protocols before refusing them
+            warnings.simplefilter("ignore")
+            state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # torch raises many types for corrupt/unsafe files; all mean "unusable"
         reason = "it holds objects that are not plain tensors (refused unsafe content)"
         if "weights_only" not in str(err) and "Unsupported" not in str(err):
