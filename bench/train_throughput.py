@@ -5,6 +5,9 @@ Easy: pp-5x5, H 64, concat comm, rollout 4096, B 8. Medium: pcp-10x10 (pp-10x10 
 H 256, attention comm, B 32. Environment reward; the first iteration is a warm-up and not timed.
 Targets: easy ≤ 0.35 s, medium ≤ 1.5 s.
 
+``--method ours`` times the thesis method instead (built from the run config: mixed discriminator,
+reconstruction, 10,000 expert demo steps; medium adds online BC with λ2 = 10^-0.5 on the preset's B 32).
+
 ``--learn-seconds S`` instead runs the ``rl`` learning check for about S seconds: easy preset,
 concat (differentiable) channel, environment reward on pp-5x5, printing the mean steps per
 finished episode (random play ≈ 19.9, expert 8.57, target ≤ 12 at 2M env steps).
@@ -54,6 +57,25 @@ def measure(preset: str, num_envs: int, iterations: int, seed: int = 0) -> dict[
     return out
 
 
+def measure_ours(preset: str, num_envs: int, iterations: int, seed: int = 0) -> dict[str, float]:
+    """Like ``measure`` for method ``ours`` (discriminator steps, L_R, and on medium the online BC term)."""
+    from teamgail.data.collect import collect_demonstrations
+    from teamgail.experiment.build import build_run
+    from teamgail.experiment.config import TrainConfig, resolve
+
+    env_id = "pp-5x5" if preset == "easy" else "pcp-10x10"
+    cfg = resolve(TrainConfig(env=env_id, method="ours", num_envs=num_envs, seed=seed))
+    demos = collect_demonstrations(env_id, cfg.imitation.demo_steps, seed)
+    learner, imitation = build_run(cfg, demos)
+    assert imitation is not None
+    hooks = imitation.hooks()
+    train_iteration(learner, **hooks)  # warm-up
+    stats = [train_iteration(learner, **hooks) for _ in range(iterations)]
+    out = {k: statistics.median(s[k] for s in stats) for k in ("time_iteration", "time_collect", "time_update")}
+    out["env_id"] = env_id  # type: ignore[assignment]
+    return out
+
+
 def calibrate() -> tuple[float, float]:
     """This machine's µs per tiny tensor op (overhead-bound easy preset) and GFLOP/s of a 512² GEMM (medium)."""
     a, b = torch.randn(24, 64), torch.randn(512, 512)
@@ -98,6 +120,9 @@ def main() -> None:
     parser.add_argument("--presets", nargs="*", default=["easy", "medium"], choices=sorted(TARGETS))
     parser.add_argument("--num-envs", type=int, default=64, help="batched copies E (T = 4096 // E)")
     parser.add_argument("--learn-seconds", type=float, default=0.0, help="run the rl learning check instead")
+    parser.add_argument(
+        "--method", choices=["rl", "ours"], default="rl", help="rl: env reward; ours: the thesis method"
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
     if args.learn_seconds > 0:
@@ -108,10 +133,11 @@ def main() -> None:
     print("| preset | env | E | s/iteration | collect | update | target |")
     print("|---|---|---|---|---|---|---|")
     for preset in args.presets:
-        r = measure(preset, args.num_envs, args.iterations)
+        r = (measure_ours if args.method == "ours" else measure)(preset, args.num_envs, args.iterations)
+        target = f"≤ {TARGETS[preset]}" if args.method == "rl" else "(rl targets only)"
         print(
             f"| {preset} | {r['env_id']} | {args.num_envs} | {r['time_iteration']:.3f} | {r['time_collect']:.3f} "
-            f"| {r['time_update']:.3f} | ≤ {TARGETS[preset]} |"
+            f"| {r['time_update']:.3f} | {target} |"
         )
 
 

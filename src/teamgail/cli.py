@@ -123,18 +123,19 @@ def envs() -> None:
         print(f"{env_id:10s} {entry.difficulty:6s} {spec.grid_size}×{spec.grid_size}, max {spec.max_steps}: {classes}")
 
 
-def quickstart(out: Path = Path("runs/quickstart"), episodes: int = 2000, seed: int = 0) -> None:
-    """The main job (`make run`): expert demonstrations for pcp-5x5, the expert against Table 2, and a GIF.
+def quickstart(out: Path = Path("runs/quickstart"), iterations: int = 150, episodes: int = 500, seed: int = 0) -> None:
+    """The main job (`make run`): learn pcp-5x5 from expert demonstrations and compare with the expert and random.
 
     Args:
-        out: Directory for the dataset, the GIF and report.md.
-        episodes: Episodes for the expert evaluation.
+        out: Directory for the dataset, the run, the figures and report.md (rerunning resumes).
+        iterations: PPO iterations of the thesis method (4,096 env steps each).
+        episodes: Episodes for each final evaluation.
         seed: Seed of everything.
     """
     from teamgail.experiment.showcase import run_quickstart
 
-    _positive(episodes=episodes)
-    report = run_quickstart(out, episodes=episodes, seed=seed)
+    _positive(iterations=iterations, episodes=episodes)
+    report = run_quickstart(out, iterations=iterations, episodes=episodes, seed=seed)
     print(f"report: {report}")
 
 

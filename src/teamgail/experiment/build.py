@@ -2,9 +2,15 @@
 
 from __future__ import annotations
 
+import numpy as np
 import torch
+from torch import nn
 
+from teamgail.algos.imitation import Imitation
 from teamgail.algos.trainer import Learner, make_learner
+from teamgail.data.dataset import Demonstrations
+from teamgail.data.samplers import demo_sampler, segment_sampler
+from teamgail.discriminators import DiscriminatorTrainer, make_discriminator, make_reward_fn
 from teamgail.envs.base import BatchedEnv
 from teamgail.envs.comm import DiscreteComm
 from teamgail.envs.registry import make_env
@@ -12,6 +18,11 @@ from teamgail.errors import TeamGailError
 from teamgail.experiment.config import TrainConfig
 from teamgail.nn.critic import CentralCritic
 from teamgail.nn.policy import TeamPolicy
+from teamgail.nn.reverse import make_reverse
+from teamgail.spaces import TeamSpec
+
+# Independent generator streams of one run seed for the imitation parts (the rl parts keep their own seeding).
+_STREAMS = {"reverse": 1, "disc_init": 2, "disc_data": 3, "expert": 4, "bc": 5}
 
 
 def build_env(cfg: TrainConfig, num_envs: int, seed: int | None) -> BatchedEnv:
@@ -34,8 +45,34 @@ def build_policy(cfg: TrainConfig, env: BatchedEnv, generator: torch.Generator) 
     )
 
 
+def stream_generator(seed: int, stream: str) -> torch.Generator:
+    """A torch generator for one named part of a run, independent of the others (SeedSequence of (seed, stream))."""
+    state = np.random.SeedSequence([seed, _STREAMS[stream]]).generate_state(1, np.uint64)[0]
+    return torch.Generator().manual_seed(int(state) >> 1)
+
+
+def build_reverse(cfg: TrainConfig, spec: TeamSpec) -> nn.Module | None:
+    """The reconstruction model when λ1 > 0 (imitation methods only), else None."""
+    if cfg.method == "rl" or not cfg.imitation.reconstruction:
+        return None
+    assert cfg.model.hidden is not None and cfg.model.comm is not None, "resolve() the config first"
+    message_dim = cfg.model.message_dim or cfg.model.hidden
+    hidden, gen = cfg.imitation.reverse_hidden, stream_generator(cfg.seed, "reverse")
+    return make_reverse(cfg.model.comm, spec, message_dim, hidden, gen)
+
+
 def build_learner(cfg: TrainConfig) -> Learner:
-    """Env, policy, critic and optimiser of a resolved config, all seeded from ``cfg.seed``."""
+    """Env, policy, critic (+ reverse model) and optimiser of a resolved config, all seeded from ``cfg.seed``."""
+    return _learner_and_reverse(cfg)[0]
+
+
+def build_run(cfg: TrainConfig, demos: Demonstrations | None = None) -> tuple[Learner, Imitation | None]:
+    """The learner and, for the imitation methods, the Imitation supplying its hooks (``demos`` validated already)."""
+    learner, reverse = _learner_and_reverse(cfg)
+    return learner, None if cfg.method == "rl" else build_imitation(cfg, learner, reverse, demos)
+
+
+def _learner_and_reverse(cfg: TrainConfig) -> tuple[Learner, nn.Module | None]:
     if cfg.device != "cpu":
         # The rollout and PPO code keep tensors on the CPU; a GPU path is not implemented yet.
         raise TeamGailError(f"device {cfg.device!r} is not supported yet; use --device cpu.")
@@ -44,4 +81,39 @@ def build_learner(cfg: TrainConfig) -> Learner:
     gen = torch.Generator().manual_seed(cfg.seed)
     policy = build_policy(cfg, env, gen)
     critic = CentralCritic(env.spec, hidden=cfg.model.critic_hidden or cfg.model.hidden or 64, generator=gen)
-    return make_learner(env, policy, critic, cfg.ppo, cfg.seed)
+    reverse = build_reverse(cfg, env.spec)
+    # The reverse model joins the one Adam (DESIGN "Losses"); the reference never optimised it without BC.
+    extra = () if reverse is None else (reverse,)
+    return make_learner(env, policy, critic, cfg.ppo, cfg.seed, extra_modules=extra), reverse
+
+
+def build_imitation(
+    cfg: TrainConfig, learner: Learner, reverse: nn.Module | None, demos: Demonstrations | None
+) -> Imitation:
+    """Discriminator + trainer, reward transform, samplers over ``demos`` and the loss weights of a resolved config."""
+    im, spec = cfg.imitation, learner.env.spec
+    assert im.discriminator is not None and im.disc_lr is not None and im.bc_segments is not None, "resolve() first"
+    if cfg.uses_demos and demos is None:
+        raise TeamGailError(f"method {cfg.method!r} needs demonstrations.")
+    kind = "control" if cfg.method == "control" else im.discriminator
+    disc = make_discriminator(kind, spec, im.disc_hidden, stream_generator(cfg.seed, "disc_init"))
+    data_gen = stream_generator(cfg.seed, "disc_data")
+    trainer = DiscriminatorTrainer(disc, im.disc_lr, data_gen)
+    expert = demo_sampler(demos, spec, stream_generator(cfg.seed, "expert")) if cfg.uses_demos else None
+    bc = None
+    if cfg.uses_demos and im.bc != "none":
+        assert demos is not None and cfg.model.hidden is not None
+        bc_gen = stream_generator(cfg.seed, "bc")
+        bc = segment_sampler(demos, spec, cfg.ppo.segment_length, im.bc_segments, cfg.model.hidden, bc_gen)
+    return Imitation(
+        learner.policy,
+        trainer,
+        expert,
+        data_gen,
+        transform=make_reward_fn(im.reward),
+        reverse=reverse,
+        rec_weight=float(im.reconstruction or 0.0),
+        bc=bc,
+        bc_weight=cfg.online_bc_weight,
+        disc_batch=im.disc_batch,
+    )

@@ -8,6 +8,7 @@ arrays are stored as tensors and the numpy generator state as a JSON string.
 from __future__ import annotations
 
 import json
+import warnings
 from pathlib import Path
 from typing import Any
 

@@ -18,9 +18,12 @@ from teamgail.algos.ppo import PPOConfig
 from teamgail.envs.registry import check_env_id
 from teamgail.errors import TeamGailError
 
-Method = Literal["rl"]
+Method = Literal["rl", "ours", "nocomm-lfd", "control"]
 CommMode = Literal["none", "concat", "attention"]
 Preset = Literal["auto", "easy", "medium", "hard"]
+DiscriminatorKind = Literal["local", "central", "mixed"]
+RewardKind = Literal["log_d", "neg_log_one_minus_d", "logit"]
+BCMode = Literal["none", "pretrain", "online"]
 
 
 @dataclass(frozen=True)
@@ -31,12 +34,16 @@ class PresetValues:
     comm: CommMode
     segments_per_minibatch: int
     iterations: int
+    reconstruction: float
+    bc_weight: float
+    bc: BCMode
 
 
+# λ2 = 10^-0.5: the middle of the thesis' tuned range [10^-1.5, 10^0] on its 2-steps-per-decade grid.
 PRESETS: dict[str, PresetValues] = {
-    "easy": PresetValues(hidden=64, comm="concat", segments_per_minibatch=8, iterations=500),
-    "medium": PresetValues(hidden=256, comm="attention", segments_per_minibatch=32, iterations=200),
-    "hard": PresetValues(hidden=256, comm="attention", segments_per_minibatch=32, iterations=200),
+    "easy": PresetValues(64, "concat", 8, 500, reconstruction=0.1, bc_weight=0.0, bc="none"),
+    "medium": PresetValues(256, "attention", 32, 200, reconstruction=0.01, bc_weight=10**-0.5, bc="online"),
+    "hard": PresetValues(256, "attention", 32, 200, reconstruction=0.01, bc_weight=10**-0.5, bc="online"),
 }
 
 
@@ -57,13 +64,50 @@ class ModelConfig:
 
 
 @dataclass(frozen=True)
+class ImitationConfig:
+    """The imitation methods' discriminator, reward and auxiliary losses (thesis §4.2–§4.5, Appendix A)."""
+
+    discriminator: DiscriminatorKind | None = None
+    """local D_i(o_i, a_i), central D(o, a) or mixed D_i(o, a_i) (default: mixed; local for nocomm-lfd)."""
+    disc_lr: float | None = None
+    """Discriminator Adam lr (default: thesis 1e-5, central 1e-3). The reference code's mixed and local
+    discriminators silently ran at 1e-3; pass 1e-3 to reproduce that."""
+    disc_hidden: int = 64
+    """Width of the discriminator's 2-layer MLP."""
+    disc_batch: int = 128
+    """Policy and expert transitions per discriminator step (rollout_steps // disc_batch steps per iteration)."""
+    reward: RewardKind = "log_d"
+    """Reward from the logit ℓ: log_d = log D (≤ 0, per-step cost), neg_log_one_minus_d = -log(1-D), logit = ℓ."""
+    reconstruction: float | None = None
+    """λ1, weight of the reconstruction loss L_R (preset: 0.1 easy, 0.01 medium/hard; 0 for nocomm-lfd)."""
+    reverse_hidden: int = 64
+    """Width of the reverse (reconstruction) model; the thesis does not give it. 64 like the discriminator:
+    at H = 256 the attention reverse model cost as much as the policy update (measured, medium preset)."""
+    bc: BCMode | None = None
+    """Behavioural cloning: none, pretrain (offline epochs before iteration 1) or online (λ2·L_BC with every
+    PPO minibatch) (preset: none easy, online medium/hard; none for control)."""
+    bc_weight: float | None = None
+    """λ2, weight of the online BC loss (preset: 0 easy, 10^-0.5 medium/hard); used only with bc online."""
+    bc_segments: int | None = None
+    """Demo segments per BC batch (default: ppo.segments_per_minibatch); segment length is ppo.segment_length."""
+    pretrain_epochs: int = 10
+    """Passes over the demonstrations with bc pretrain."""
+    demo_steps: int = 10_000
+    """Transitions of expert demonstrations generated when no --demos file is given (thesis: 10,000)."""
+    demo_seed: int | None = None
+    """Seed of the generated demonstrations (default: the run's seed)."""
+
+
+@dataclass(frozen=True)
 class TrainConfig:
     """One training run: environment, method, model, PPO and bookkeeping."""
 
     env: str = "pcp-5x5"
     """Environment id (see `teamgail envs`)."""
     method: Method = "rl"
-    """Learning signal: rl = the environment's ground-truth reward (the thesis' RL baseline)."""
+    """rl = environment reward; ours = differentiable channel + mixed discriminator + reconstruction (+ online BC
+    medium/hard); nocomm-lfd = MA-GAIL without communication, local discriminator; control = ours with an
+    untrained discriminator and no demonstrations."""
     comm_channel: Literal["differentiable", "discrete"] = "differentiable"
     """rl only: learn communication through the differentiable channel, or through a Discrete(26) comm action."""
     preset: Preset = "auto"
@@ -90,11 +134,26 @@ class TrainConfig:
     """Policy and critic."""
     ppo: PPOConfig = field(default_factory=PPOConfig)
     """Recurrent PPO hyperparameters (segments_per_minibatch is replaced by the preset's unless changed)."""
+    imitation: ImitationConfig = field(default_factory=ImitationConfig)
+    """Discriminator, reward and auxiliary losses of ours / nocomm-lfd / control (ignored by rl)."""
+    demos: str | None = None
+    """Demonstration file (.h5, `teamgail demos`) checked against the env; default: generated by the expert
+    (imitation.demo_steps, imitation.demo_seed) and cached in the run directory."""
 
     @property
     def difficulty(self) -> str:
         """The preset actually used."""
         return check_env_id(self.env).difficulty if self.preset == "auto" else self.preset
+
+    @property
+    def uses_demos(self) -> bool:
+        """The method learns from demonstrations (every imitation method but the control)."""
+        return self.method in ("ours", "nocomm-lfd")
+
+    @property
+    def online_bc_weight(self) -> float:
+        """λ2 in effect during online training (0 unless bc is online)."""
+        return float(self.imitation.bc_weight or 0.0) if self.imitation.bc == "online" else 0.0
 
 
 def resolve(cfg: TrainConfig) -> TrainConfig:
@@ -104,18 +163,42 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
     model = dataclasses.replace(
         cfg.model,
         hidden=cfg.model.hidden or p.hidden,
-        comm=cfg.model.comm or p.comm,
+        comm=cfg.model.comm or ("none" if cfg.method == "nocomm-lfd" else p.comm),
         critic_hidden=cfg.model.critic_hidden or cfg.model.hidden or p.hidden,
     )
     default_b = PPOConfig().segments_per_minibatch
     ppo = cfg.ppo
     if ppo.segments_per_minibatch == default_b and p.segments_per_minibatch != default_b:
         ppo = dataclasses.replace(ppo, segments_per_minibatch=p.segments_per_minibatch)
+    imitation = cfg.imitation if cfg.method == "rl" else _resolve_imitation(cfg, p, ppo.segments_per_minibatch)
     out = dataclasses.replace(
-        cfg, preset=cfg.difficulty, iterations=cfg.iterations or p.iterations, model=model, ppo=ppo
+        cfg,
+        preset=cfg.difficulty,
+        iterations=cfg.iterations or p.iterations,
+        model=model,
+        ppo=ppo,
+        imitation=imitation,
     )
     validate(out)
     return out
+
+
+def _resolve_imitation(cfg: TrainConfig, p: PresetValues, segments: int) -> ImitationConfig:
+    """Method defaults, then presets, for every None field of the imitation config."""
+    im = cfg.imitation
+    kind = im.discriminator or ("local" if cfg.method == "nocomm-lfd" else "mixed")
+    return dataclasses.replace(
+        im,
+        discriminator=kind,
+        disc_lr=im.disc_lr if im.disc_lr is not None else (1e-3 if kind == "central" else 1e-5),
+        reconstruction=im.reconstruction
+        if im.reconstruction is not None
+        else (0.0 if cfg.method == "nocomm-lfd" else p.reconstruction),
+        bc=im.bc or ("none" if cfg.method == "control" else p.bc),
+        bc_weight=im.bc_weight if im.bc_weight is not None else p.bc_weight,
+        bc_segments=im.bc_segments or segments,
+        demo_seed=im.demo_seed if im.demo_seed is not None else cfg.seed,
+    )
 
 
 def validate(cfg: TrainConfig) -> None:
@@ -134,12 +217,42 @@ def validate(cfg: TrainConfig) -> None:
             raise TeamGailError(f"ppo.{f.name} must be a finite number, got {value}.")
     if cfg.comm_channel == "discrete" and cfg.method != "rl":
         raise TeamGailError("comm_channel 'discrete' is only available with method 'rl'.")
+    if cfg.method != "rl":
+        _validate_imitation(cfg)
     steps = cfg.ppo.rollout_steps // cfg.num_envs
     if steps < cfg.ppo.segment_length or steps % cfg.ppo.segment_length:
         raise TeamGailError(
             f"rollout_steps // num_envs = {steps} must be a positive multiple of segment_length "
             f"{cfg.ppo.segment_length}; change num_envs or ppo.rollout_steps."
         )
+
+
+def _validate_imitation(cfg: TrainConfig) -> None:
+    """The imitation fields and their combinations with the method and the comm mode."""
+    im, comm = cfg.imitation, cfg.model.comm
+    for name in ("disc_lr", "reconstruction", "bc_weight"):
+        value = getattr(im, name)
+        if value is not None and (not math.isfinite(value) or value < 0 or (name == "disc_lr" and value == 0)):
+            raise TeamGailError(f"imitation.{name} must be a finite number ≥ 0 (lr > 0), got {value}.")
+    for name in ("disc_hidden", "disc_batch", "reverse_hidden", "bc_segments", "pretrain_epochs", "demo_steps"):
+        value = getattr(im, name)
+        if value is not None and value < 1:
+            raise TeamGailError(f"imitation.{name} must be a positive integer, got {value}.")
+    if im.demo_seed is not None and im.demo_seed < 0:
+        raise TeamGailError(f"imitation.demo_seed must be ≥ 0, got {im.demo_seed}.")
+    if cfg.method == "ours" and comm == "none":
+        raise TeamGailError("method 'ours' learns a differentiable channel; use method 'nocomm-lfd' for comm 'none'.")
+    if cfg.method == "nocomm-lfd" and comm not in (None, "none"):
+        raise TeamGailError(f"method 'nocomm-lfd' has no communication; drop model.comm {comm!r} or use 'ours'.")
+    if (im.reconstruction or 0.0) > 0 and comm == "none":
+        raise TeamGailError("reconstruction (imitation.reconstruction > 0) needs a comm channel; set it to 0.")
+    if cfg.method == "control":
+        if im.discriminator not in (None, "mixed"):
+            raise TeamGailError(
+                "the control method uses an untrained mixed discriminator; drop imitation.discriminator."
+            )
+        if cfg.demos is not None or im.bc not in (None, "none"):
+            raise TeamGailError("the control method uses no demonstrations; drop --demos and imitation.bc.")
 
 
 def to_dict(cfg: Any) -> dict[str, Any]:

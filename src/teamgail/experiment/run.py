@@ -7,6 +7,8 @@ Run directory::
     tb/                TensorBoard events
     checkpoint.pt      the latest checkpoint (atomic; loaded with weights_only=True)
     summary.json       written when the run finishes
+    demos-*.h5         imitation methods without --demos: the expert's demonstrations, generated once
+    pretrain.json      bc pretrain: the mean BC loss of each offline epoch
 
 A resumed run restores every generator, the env copies and the optimiser from the checkpoint, so
 its metrics equal an uninterrupted run's (timing columns aside).
@@ -24,11 +26,14 @@ import time
 from pathlib import Path
 from typing import Any
 
+from teamgail.algos.bc import bc_pretrain
+from teamgail.algos.imitation import Imitation
 from teamgail.algos.trainer import Learner, train_iteration
 from teamgail.atomic import write_text
+from teamgail.data.dataset import Demonstrations, load_demonstrations, save_demonstrations
 from teamgail.errors import TeamGailError
-from teamgail.experiment.build import build_env, build_learner
-from teamgail.experiment.checkpoint import learner_state, load_checkpoint, restore_learner, save_checkpoint
+from teamgail.experiment.build import build_env, build_run
+from teamgail.experiment.checkpoint import load_checkpoint, restore_run, run_state, save_checkpoint
 from teamgail.experiment.config import TrainConfig, load_config, resolve, to_dict
 from teamgail.experiment.evaluate import evaluate_policy
 
@@ -49,9 +54,13 @@ def train(
     run_dir = Path(run_dir) if run_dir is not None else default_run_dir(cfg)
     if (run_dir / "config.json").exists():
         raise TeamGailError(f"run directory {run_dir} already holds a run; resume it with --resume or pick --out.")
+    if cfg.demos is not None:  # a bad file fails here, before any run directory is written
+        load_demonstrations(cfg.demos, build_env(cfg, 1, None).spec)
+        cfg = dataclasses.replace(cfg, demos=str(Path(cfg.demos).resolve()))  # resumable from any directory
     _make_dir(run_dir)
     write_text(run_dir / "config.json", json.dumps(to_dict(cfg), indent=2) + "\n")
-    return _run(cfg, run_dir, build_learner(cfg), progress)
+    learner, imitation = setup_run(cfg, run_dir)
+    return _run(cfg, run_dir, learner, imitation, progress)
 
 
 def resume(run_dir: Path, progress: bool = False) -> dict[str, Any]:
@@ -60,10 +69,49 @@ def resume(run_dir: Path, progress: bool = False) -> dict[str, Any]:
     if not run_dir.is_dir():
         raise TeamGailError(f"run directory {run_dir} does not exist.")
     cfg = resolve(load_config(run_dir / "config.json"))
-    learner = build_learner(cfg)
-    if (run_dir / "checkpoint.pt").exists():
-        restore_learner(learner, load_checkpoint(run_dir / "checkpoint.pt"))
-    return _run(cfg, run_dir, learner, progress)
+    checkpoint = run_dir / "checkpoint.pt"
+    state = load_checkpoint(checkpoint) if checkpoint.exists() else None
+    learner, imitation = setup_run(cfg, run_dir, state)
+    return _run(cfg, run_dir, learner, imitation, progress)
+
+
+def demonstrations(cfg: TrainConfig, run_dir: Path) -> Demonstrations | None:
+    """The run's demonstrations: ``cfg.demos`` validated against the env, else the expert's, cached in ``run_dir``.
+
+    The cache file is named by env id, steps and seed and reused when present (a resumed run never
+    regenerates them); it is written atomically, so a crash leaves either no file or a whole one.
+    """
+    if not cfg.uses_demos:
+        return None
+    spec = build_env(cfg, 1, None).spec
+    if cfg.demos is not None:
+        return load_demonstrations(cfg.demos, spec)
+    im = cfg.imitation
+    path = run_dir / f"demos-{cfg.env}-{im.demo_steps}-seed{im.demo_seed}.h5"
+    if path.exists():
+        return load_demonstrations(path, spec)
+    from teamgail.data.collect import collect_demonstrations  # lazy: imports the experts
+
+    assert im.demo_seed is not None, "resolve() the config first"
+    demos = collect_demonstrations(cfg.env, im.demo_steps, im.demo_seed)
+    save_demonstrations(path, demos)
+    return demos
+
+
+def setup_run(cfg: TrainConfig, run_dir: Path, state: dict[str, Any] | None = None) -> tuple[Learner, Imitation | None]:
+    """Build the learner (and Imitation), then restore ``state`` or, in a fresh run with bc pretrain, pretrain."""
+    learner, imitation = build_run(cfg, demonstrations(cfg, run_dir))
+    if state is not None:
+        restore_run(learner, imitation, state)
+    elif imitation is not None and cfg.imitation.bc == "pretrain":
+        assert imitation.bc is not None
+        # Offline BC epochs before iteration 1 (thesis §4.4). A run that dies before its first checkpoint
+        # restarts from scratch and repeats them exactly (same seeds).
+        losses = bc_pretrain(
+            learner.policy, imitation.bc, cfg.imitation.pretrain_epochs, cfg.ppo.lr, cfg.ppo.max_grad_norm
+        )
+        write_text(run_dir / "pretrain.json", json.dumps({"bc_loss_per_epoch": losses}, indent=2) + "\n")
+    return learner, imitation
 
 
 def _make_dir(run_dir: Path) -> None:
@@ -75,7 +123,9 @@ def _make_dir(run_dir: Path) -> None:
         raise TeamGailError(f"run directory {run_dir} is not writable.")
 
 
-def _run(cfg: TrainConfig, run_dir: Path, learner: Learner, progress: bool) -> dict[str, Any]:
+def _run(
+    cfg: TrainConfig, run_dir: Path, learner: Learner, imitation: Imitation | None, progress: bool
+) -> dict[str, Any]:
     from torch.utils.tensorboard import SummaryWriter
     from tqdm import tqdm
 
@@ -85,9 +135,12 @@ def _run(cfg: TrainConfig, run_dir: Path, learner: Learner, progress: bool) -> d
     writer = SummaryWriter(str(run_dir / "tb"), purge_step=start + 1)
     bar = tqdm(total=cfg.iterations, initial=start, disable=not progress, desc=f"{cfg.env} {cfg.method}", unit="it")
     t0, last_eval = time.perf_counter(), float("nan")
+    hooks = {} if imitation is None else imitation.hooks()
     try:
         while learner.iteration < cfg.iterations:
-            stats = train_iteration(learner)
+            stats = train_iteration(learner, **hooks)
+            if imitation is not None:
+                stats.update(imitation.pop_stats())
             it = learner.iteration
             if it % cfg.eval_every == 0 or it == cfg.iterations:
                 stats.update(evaluate(cfg, learner, it))
@@ -98,7 +151,7 @@ def _run(cfg: TrainConfig, run_dir: Path, learner: Learner, progress: bool) -> d
                     writer.add_scalar(k, v, it)
             if it % cfg.checkpoint_every == 0 or it == cfg.iterations:
                 writer.flush()
-                save_checkpoint(run_dir / "checkpoint.pt", learner_state(learner))
+                save_checkpoint(run_dir / "checkpoint.pt", run_state(learner, imitation))
             sps = (stats["env_steps"] / it) / max(1e-9, stats["time_iteration"])
             bar.set_postfix(env_steps_s=f"{sps:,.0f}", eval_steps=f"{last_eval:.2f}")
             bar.update(1)

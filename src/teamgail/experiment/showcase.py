@@ -1,4 +1,9 @@
-"""Showcases a new user runs first: an expert GIF and the quickstart (demos, expert vs Table 2, GIF, report)."""
+"""Showcases a new user runs first: an expert GIF, and the quickstart that learns pcp-5x5 from demonstrations.
+
+The quickstart (`make run`): expert demonstrations for pcp-5x5, the expert against Table 2, the
+thesis method (`ours`) trained from the demonstrations on a bounded budget, then the learned team
+against the expert and a random team, with a learning-curve PNG, a GIF and a markdown report.
+"""
 
 from __future__ import annotations
 
@@ -26,38 +31,72 @@ def expert_gif(env_id: str, out: Path, team: str = "expert", seed: int = 0, fps:
     return len(frames)
 
 
-def run_quickstart(out: Path, episodes: int = 2000, seed: int = 0, steps: int = 10000) -> Path:
-    """Demos for pcp-5x5, the expert's episode length against Table 2, a GIF and a markdown report; returns its path."""
+def run_quickstart(out: Path, iterations: int = 150, episodes: int = 500, seed: int = 0, steps: int = 10000) -> Path:
+    """Demos → expert vs Table 2 → train `ours` for ``iterations`` → learned vs expert vs random; returns report.md."""
+    from teamgail.analysis.curves import plot_learning_curves
     from teamgail.data.collect import collect_demonstrations
-    from teamgail.data.dataset import load_demonstrations, save_demonstrations
-    from teamgail.data.inspect import summarize
-    from teamgail.experts.evaluate import evaluate_expert
+    from teamgail.data.dataset import save_demonstrations
+    from teamgail.experiment.config import TrainConfig
+    from teamgail.experiment.replay import evaluate_run, render_run
+    from teamgail.experiment.run import resume, train
+    from teamgail.experts.base import RandomController
+    from teamgail.experts.evaluate import evaluate_expert, run_episodes
     from teamgail.experts.registry import THESIS_TABLE2
 
     out.mkdir(parents=True, exist_ok=True)
-    env_id = QUICKSTART_ENV
-    t0 = time.perf_counter()
-    print(f"[1/3] expert demonstrations for {env_id} ({steps} steps)")
-    data = collect_demonstrations(env_id, steps, seed, progress=True)
-    demo_path = save_demonstrations(out / f"demos-{env_id}.h5", data, force=True)
-    summary = summarize(load_demonstrations(demo_path, make_env(env_id).spec))
-    print(f"[2/3] expert evaluation over {episodes} episodes")
-    stats = evaluate_expert(env_id, episodes, seed + 1, progress=True)
-    thesis_mean, thesis_std = THESIS_TABLE2[env_id]
-    print("[3/3] GIF of one expert episode")
-    gif_path = out / f"expert-{env_id}.gif"
-    n_frames = expert_gif(env_id, gif_path, seed=seed)
-    off = 100 * (stats.mean / thesis_mean - 1)
+    env_id, t0 = QUICKSTART_ENV, time.perf_counter()
+    demo_path = out / f"demos-{env_id}.h5"
+    print(f"[1/5] expert demonstrations for {env_id} ({steps} steps) -> {demo_path}")
+    if not demo_path.exists():
+        save_demonstrations(demo_path, collect_demonstrations(env_id, steps, seed, progress=True))
+    print(f"[2/5] the expert against the thesis' Table 2 ({episodes} episodes)")
+    expert = evaluate_expert(env_id, episodes, seed + 1, progress=True)
+    random_env = make_env(env_id, num_envs=100, seed=seed + 2)
+    random = run_episodes(
+        random_env, RandomController(random_env.spec, 100, np.random.default_rng(seed)), episodes, seed + 2
+    )
+    run_dir = out / "run-ours"
+    print(f"[3/5] training the thesis method on the demonstrations ({iterations} iterations) -> {run_dir}")
+    cfg = TrainConfig(env=env_id, method="ours", iterations=iterations, seed=seed, demos=str(demo_path))
+    summary = resume(run_dir, progress=True) if (run_dir / "config.json").exists() else None
+    if summary is None:
+        summary = train(cfg, run_dir=run_dir, progress=True)
+    print(f"[4/5] the learned team over {episodes} episodes")
+    learned = evaluate_run(run_dir, episodes, seed + 3)
+    print("[5/5] learning curve, GIF and report")
+    curve = plot_learning_curves(
+        {"ours (learned from demos)": [run_dir]},
+        out / "learning-curve.png",
+        f"{env_id}: steps per episode while learning",
+        {"expert": expert.mean, "random": random.mean},
+    )
+    gif = out / f"learned-{env_id}.gif"
+    n_frames = render_run(run_dir, gif, seed)
+    expert_gif(env_id, out / f"expert-{env_id}.gif", seed=seed)
+    t_mean, t_std = THESIS_TABLE2[env_id]
+    rows = [
+        ("learned team (ours)", learned),
+        ("expert heuristic", expert),
+        ("random team", random),
+    ]
+    table = "\n".join(
+        f"| {name} | {s.mean:.2f} ± {s.std:.2f} | {s.success_rate:.1%} | {s.episodes} |" for name, s in rows
+    )
     report = out / "report.md"
     report.write_text(
         f"# teamgail quickstart: {env_id}\n\n"
-        f"| | mean steps per episode | std | episodes |\n|---|---|---|---|\n"
-        f"| expert heuristic (ours) | {stats.mean:.3f} | {stats.std:.3f} | {len(stats.lengths)} |\n"
-        f"| thesis Table 2 | {thesis_mean:.3f} | {thesis_std:.3f} | 2000 |\n\n"
-        f"Mean off by {off:+.1f}% (target ±5%); std ratio {stats.std / thesis_std:.2f} (target 0.8–1.2).\n\n"
-        f"![expert episode]({gif_path.name}) ({n_frames} frames)\n\n"
-        f"## Dataset `{demo_path.name}`\n\n```\n{summary}\n```\n\n"
+        f"A team of 2 sighted predators and 1 blind capture agent learned from {steps:,} steps of expert\n"
+        f"demonstrations (which contain no communication) with the thesis method: a differentiable\n"
+        f"channel, a mixed discriminator as the only reward, and the reconstruction loss.\n"
+        f"Budget: {summary['iterations']} PPO iterations = {summary['env_steps']:,} environment steps.\n\n"
+        f"| team | steps per episode (mean ± std) | success | episodes |\n|---|---|---|---|\n{table}\n"
+        f"| thesis Table 2 expert | {t_mean:.2f} ± {t_std:.2f} | | |\n\n"
+        f"![learning curve]({curve.name})\n\n"
+        f"The learned team playing ({n_frames} frames): ![learned team]({gif.name})\n\n"
+        f"The expert playing: ![expert](expert-{env_id}.gif)\n\n"
+        f"Run directory: `{run_dir}` (metrics.csv, TensorBoard events in tb/, checkpoint.pt; "
+        f"`teamgail eval {run_dir}`, `teamgail render {run_dir}`).\n\n"
         f"Wall time {time.perf_counter() - t0:.0f} s.\n"
     )
-    print(f"expert {stats.mean:.3f} ± {stats.std:.3f} vs thesis {thesis_mean:.3f} ± {thesis_std:.3f} ({off:+.1f}%)")
+    print(f"learned {learned.mean:.2f} vs expert {expert.mean:.2f} vs random {random.mean:.2f} steps per episode")
     return report

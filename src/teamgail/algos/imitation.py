@@ -1,0 +1,134 @@
+"""The GAIL glue (thesis Algorithm 1, §4.5): the three ``train_iteration`` hooks built from a discriminator and demos.
+
+- ``reward_fn``: r_i from the *current* discriminator's logits on the fresh rollout, no grad
+  (Algorithm 1 line 5; computed before this iteration's discriminator steps, DESIGN step 2);
+- ``on_rollout``: ``rollout_steps // 128`` discriminator steps of 128 policy + 128 expert
+  transitions (DESIGN step 3);
+- ``extra_loss``: λ1·L_R on the PPO minibatch's own forward pass (``mb.out`` logits and messages,
+  §4.3) + λ2·L_BC on the next demo segment batch (§4.4), added to L_PPO under the one Adam.
+
+``train_iteration`` itself stays generic; an ``Imitation`` only supplies the hooks and keeps the
+discriminator, the reverse model, the samplers and their generators, all in ``state_dict``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+
+from teamgail.algos.bc import bc_loss
+from teamgail.algos.ppo import ExtraLoss, Minibatch
+from teamgail.algos.rollout import RolloutBuffer
+from teamgail.algos.trainer import RewardFn, RolloutHook
+from teamgail.data.samplers import SegmentSampler, TransitionSampler, rollout_sampler
+from teamgail.discriminators import DiscriminatorTrainer, imitation_reward, steps_per_rollout
+from teamgail.discriminators.rewards import RewardTransform, log_d
+from teamgail.errors import TeamGailError
+from teamgail.nn.policy import TeamPolicy
+from teamgail.nn.reverse import reconstruction_loss
+
+
+class Imitation:
+    """Discriminator reward, discriminator training and the auxiliary losses of one imitation run."""
+
+    def __init__(
+        self,
+        policy: TeamPolicy,
+        trainer: DiscriminatorTrainer,
+        expert: TransitionSampler | None,
+        generator: torch.Generator,
+        transform: RewardTransform = log_d,
+        reverse: nn.Module | None = None,
+        rec_weight: float = 0.0,
+        bc: SegmentSampler | None = None,
+        bc_weight: float = 0.0,
+        disc_batch: int = 128,
+    ) -> None:
+        """``expert`` samples demo transitions (None only for an untrained discriminator); ``generator`` shuffles
+        the rollout's transitions; ``rec_weight`` λ1 needs ``reverse``; ``bc_weight`` λ2 > 0 needs ``bc``."""
+        if trainer.optimizer is not None and expert is None:
+            raise TeamGailError("a trained discriminator needs demonstrations (an expert sampler).")
+        if rec_weight < 0 or bc_weight < 0:
+            raise TeamGailError(f"the loss weights must be ≥ 0, got λ1 = {rec_weight}, λ2 = {bc_weight}.")
+        if rec_weight > 0 and reverse is None:
+            raise TeamGailError("reconstruction (λ1 > 0) needs a reverse model.")
+        if bc_weight > 0 and bc is None:
+            raise TeamGailError("online behavioural cloning (λ2 > 0) needs a demo segment sampler.")
+        self.policy, self.trainer, self.expert, self.generator = policy, trainer, expert, generator
+        self.transform, self.reverse, self.rec_weight = transform, reverse, rec_weight
+        self.bc, self.bc_weight, self.disc_batch = bc, bc_weight, disc_batch
+        self._sums: dict[str, Tensor] = {}
+        self._counts: dict[str, int] = {}
+
+    def _record(self, key: str, value: Tensor) -> None:
+        self._sums[key] = self._sums[key] + value.detach() if key in self._sums else value.detach()
+        self._counts[key] = self._counts.get(key, 0) + 1
+
+    def reward_fn(self, buf: RolloutBuffer) -> Tensor:
+        """Per-agent rewards [T, E, N] of the rollout from the current discriminator's logits (no grad)."""
+        rewards = imitation_reward(self.trainer.disc, buf.obs, buf.actions, self.transform)
+        self._record("imitation_reward", rewards.mean())
+        return rewards
+
+    def on_rollout(self, buf: RolloutBuffer) -> dict[str, float]:
+        """``num_steps // disc_batch`` discriminator steps on the rollout (each transition once) and the demos."""
+        policy_side = rollout_sampler(buf, self.generator)
+        steps = steps_per_rollout(buf.num_steps, self.disc_batch)
+        return self.trainer.train(policy_side, self.expert, steps, self.disc_batch)
+
+    def extra_loss(self, mb: Minibatch) -> Tensor:
+        """λ1·L_R on ``mb.out`` (the minibatch's own forward pass) + λ2·L_BC on the next demo segments."""
+        loss = torch.zeros(())
+        if self.rec_weight > 0:
+            assert self.reverse is not None and mb.out is not None
+            rec = reconstruction_loss(self.reverse, mb.out.logits, mb.out.messages)
+            self._record("rec_loss", rec)
+            loss = loss + self.rec_weight * rec
+        if self.bc_weight > 0:
+            assert self.bc is not None
+            bc = bc_loss(self.policy, self.bc)
+            self._record("bc_loss", bc)
+            loss = loss + self.bc_weight * bc
+        return loss
+
+    def hooks(self) -> dict[str, RewardFn | RolloutHook | ExtraLoss | None]:
+        """Keyword arguments for ``train_iteration`` (``extra_loss`` None when λ1 = λ2 = 0)."""
+        extra = self.extra_loss if self.rec_weight > 0 or self.bc_weight > 0 else None
+        return {"reward_fn": self.reward_fn, "on_rollout": self.on_rollout, "extra_loss": extra}
+
+    def pop_stats(self) -> dict[str, float]:
+        """Means of the values recorded since the last call (imitation_reward, rec_loss, bc_loss)."""
+        out = {k: float(v) / self._counts[k] for k, v in self._sums.items()}
+        self._sums, self._counts = {}, {}
+        return out
+
+    def state_dict(self) -> dict[str, Any]:
+        """Discriminator, its optimiser, reverse model, samplers and generator (tensors and plain containers)."""
+        opt = self.trainer.optimizer
+        return {
+            "disc": self.trainer.disc.state_dict(),
+            "disc_optimizer": None if opt is None else opt.state_dict(),
+            "reverse": None if self.reverse is None else self.reverse.state_dict(),
+            "expert": None if self.expert is None else self.expert.state_dict(),
+            "bc": None if self.bc is None else self.bc.state_dict(),
+            "generator": self.generator.get_state(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore a ``state_dict`` into an Imitation built from the same config."""
+        parts = (
+            ("disc_optimizer", self.trainer.optimizer),
+            ("reverse", self.reverse),
+            ("expert", self.expert),
+            ("bc", self.bc),
+        )
+        for key, obj in parts:
+            if (state[key] is None) != (obj is None):
+                raise TeamGailError(f"the saved imitation state {'lacks' if obj is not None else 'has'} {key}.")
+        self.trainer.disc.load_state_dict(state["disc"])
+        for key, obj in parts:
+            if obj is not None:
+                obj.load_state_dict(state[key])
+        self.generator.set_state(state["generator"])

@@ -1,0 +1,173 @@
+"""Imitation runs (ours, nocomm-lfd, control): presets, demos, BC switches, exact resume, the CLI end to end."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from teamgail.algos.ppo import PPOConfig
+from teamgail.data.collect import collect_demonstrations
+from teamgail.data.dataset import save_demonstrations
+from teamgail.errors import TeamGailError
+from teamgail.experiment import run as run_mod
+from teamgail.experiment.build import build_learner
+from teamgail.experiment.config import ImitationConfig, TrainConfig, from_dict, resolve, to_dict
+
+torch.set_num_threads(1)
+
+OURS = TrainConfig(
+    env="pcp-5x5",
+    method="ours",
+    iterations=4,
+    num_envs=16,
+    eval_every=2,
+    eval_episodes=10,
+    checkpoint_every=2,
+    ppo=PPOConfig(rollout_steps=256, epochs=1),
+    imitation=ImitationConfig(demo_steps=400, bc="online", bc_weight=0.3, disc_lr=1e-3),
+)
+
+
+def _values(rows: list[dict[str, str]]) -> list[dict[str, str]]:
+    return [{k: v for k, v in r.items() if not k.startswith(run_mod.TIMING_PREFIX)} for r in rows]
+
+
+def test_methods_resolve_to_the_thesis_settings() -> None:
+    easy = resolve(TrainConfig(env="pp-5x5", method="ours")).imitation
+    assert (easy.discriminator, easy.disc_lr, easy.reconstruction, easy.bc, easy.bc_weight) == (
+        "mixed",
+        1e-5,
+        0.1,
+        "none",
+        0,
+    )
+    medium = resolve(TrainConfig(env="pcp-10x10", method="ours"))
+    im = medium.imitation
+    assert (im.reconstruction, im.bc, im.bc_segments, medium.model.comm) == (0.01, "online", 32, "attention")
+    assert im.bc_weight == pytest.approx(10**-0.5) and medium.online_bc_weight == pytest.approx(10**-0.5)
+    central = resolve(TrainConfig(method="ours", imitation=ImitationConfig(discriminator="central")))
+    assert central.imitation.disc_lr == 1e-3
+    nocomm = resolve(TrainConfig(env="fc-10x10", method="nocomm-lfd"))
+    assert (nocomm.model.comm, nocomm.imitation.discriminator, nocomm.imitation.reconstruction) == ("none", "local", 0)
+    assert nocomm.imitation.bc == "online"  # the thesis gives every method BC on medium/hard (§5.2)
+    control = resolve(TrainConfig(env="pcp-10x10", method="control", seed=3))
+    assert (control.imitation.bc, control.online_bc_weight, control.uses_demos) == ("none", 0.0, False)
+    assert resolve(TrainConfig(method="ours", seed=3)).imitation.demo_seed == 3
+    pretrain = resolve(TrainConfig(env="pcp-10x10", method="ours", imitation=ImitationConfig(bc="pretrain")))
+    assert pretrain.online_bc_weight == 0.0
+    cfg = resolve(OURS)
+    assert from_dict(TrainConfig, json.loads(json.dumps(to_dict(cfg)))) == cfg
+
+
+@pytest.mark.parametrize(
+    ("cfg", "needle"),
+    [
+        (TrainConfig(method="ours", model=dataclasses.replace(TrainConfig().model, comm="none")), "nocomm-lfd"),
+        (TrainConfig(method="nocomm-lfd", model=dataclasses.replace(TrainConfig().model, comm="concat")), "no comm"),
+        (TrainConfig(method="control", demos="x.h5"), "no demonstrations"),
+        (TrainConfig(method="control", imitation=ImitationConfig(discriminator="local")), "untrained mixed"),
+        (TrainConfig(method="ours", imitation=ImitationConfig(disc_lr=0.0)), "disc_lr"),
+        (TrainConfig(method="ours", imitation=ImitationConfig(bc_weight=-1.0)), "bc_weight"),
+        (TrainConfig(method="ours", comm_channel="discrete"), "only available with method 'rl'"),
+    ],
+)
+def test_impossible_imitation_configs(cfg: TrainConfig, needle: str) -> None:
+    with pytest.raises(TeamGailError, match=needle):
+        resolve(cfg)
+
+
+def test_resume_after_crash_equals_uninterrupted_for_ours(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    full = run_mod.train(OURS, run_dir=tmp_path / "full")
+    real = run_mod.train_iteration
+    calls = {"n": 0}
+
+    def dying(learner, *a, **kw):  # type: ignore[no-untyped-def]
+        calls["n"] += 1
+        if calls["n"] == 4:  # after the checkpoint at iteration 2 and one more metrics row
+            raise KeyboardInterrupt("killed")
+        return real(learner, *a, **kw)
+
+    monkeypatch.setattr(run_mod, "train_iteration", dying)
+    with pytest.raises(KeyboardInterrupt):
+        run_mod.train(OURS, run_dir=tmp_path / "crash")
+    monkeypatch.setattr(run_mod, "train_iteration", real)
+
+    def no_collect(*a, **kw):  # type: ignore[no-untyped-def]
+        raise AssertionError("a resumed run must reuse its cached demonstrations")
+
+    monkeypatch.setattr("teamgail.data.collect.collect_demonstrations", no_collect)
+    resumed = run_mod.resume(tmp_path / "crash")
+    a = _values(run_mod.MetricsFile.read(tmp_path / "full" / "metrics.csv"))
+    b = _values(run_mod.MetricsFile.read(tmp_path / "crash" / "metrics.csv"))
+    assert a == b
+    assert {"disc_loss", "rec_loss", "bc_loss", "imitation_reward"} <= set(a[0])
+    assert resumed["final_eval_mean_steps"] == full["final_eval_mean_steps"]
+    assert [p.name for p in (tmp_path / "crash").glob("demos-*.h5")] == ["demos-pcp-5x5-400-seed0.h5"]
+
+
+def test_pretrain_changes_the_policy_before_iteration_one(tmp_path: Path) -> None:
+    fresh = build_learner(resolve(OURS)).policy.state_dict()
+    cfgs = {
+        m: resolve(dataclasses.replace(OURS, imitation=ImitationConfig(demo_steps=400, bc=m)))
+        for m in ("none", "pretrain")
+    }
+    nothing, imitation = run_mod.setup_run(cfgs["none"], tmp_path)
+    assert imitation is not None and imitation.bc is None and imitation.hooks()["extra_loss"] is not None  # λ1 only
+    assert all(torch.equal(v, nothing.policy.state_dict()[k]) for k, v in fresh.items())
+    pretrained, imitation = run_mod.setup_run(cfgs["pretrain"], tmp_path)
+    assert pretrained.iteration == 0 and imitation is not None and imitation.bc_weight == 0.0
+    assert any(not torch.equal(v, pretrained.policy.state_dict()[k]) for k, v in fresh.items())
+    losses = json.loads((tmp_path / "pretrain.json").read_text())["bc_loss_per_epoch"]
+    assert len(losses) == 10 and losses[-1] < losses[0]
+
+
+def test_demos_file_is_validated_before_the_run_starts(tmp_path: Path) -> None:
+    other = save_demonstrations(tmp_path / "pp.h5", collect_demonstrations("pp-5x5", 50, seed=0, num_envs=4))
+    with pytest.raises(TeamGailError, match="not 'pcp-5x5'"):
+        run_mod.train(dataclasses.replace(OURS, demos=str(other)), run_dir=tmp_path / "bad")
+    assert not (tmp_path / "bad").exists()
+    good = save_demonstrations(tmp_path / "pcp.h5", collect_demonstrations("pcp-5x5", 300, seed=1, num_envs=4))
+    cfg = dataclasses.replace(OURS, demos=str(good), iterations=1)
+    run_mod.train(cfg, run_dir=tmp_path / "good")
+    assert not list((tmp_path / "good").glob("demos-*.h5"))  # the given file is used, nothing is generated
+
+
+@pytest.mark.parametrize("method", ["nocomm-lfd", "control"])
+def test_baseline_methods_run(tmp_path: Path, method: str) -> None:
+    cfg = dataclasses.replace(OURS, method=method, iterations=2, imitation=ImitationConfig(demo_steps=300))
+    summary = run_mod.train(cfg, run_dir=tmp_path / method)
+    rows = run_mod.MetricsFile.read(tmp_path / method / "metrics.csv")
+    # control is ours with an untrained discriminator, so it keeps the reconstruction loss.
+    assert summary["iterations"] == 2 and ("rec_loss" in rows[0]) == (method == "control")
+    if method == "control":
+        assert float(rows[-1]["disc_steps"]) == 0.0 and not list((tmp_path / method).glob("demos-*.h5"))
+    else:
+        assert float(rows[-1]["disc_steps"]) == 2.0
+
+
+def test_cli_trains_ours_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "cli"
+    args = ["train", "--env", "pcp-5x5", "--method", "ours", "--iterations", "2", "--num-envs", "16"]
+    args += ["--ppo.rollout-steps", "256", "--eval-every", "2", "--eval-episodes", "5"]
+    args += ["--imitation.demo-steps", "300", "--out", str(out), "--no-progress"]
+    proc = subprocess.run([sys.executable, "-m", "teamgail.cli", *args], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout[proc.stdout.index("{") :])
+    assert summary["method"] == "ours" and summary["iterations"] == 2 and summary["env_steps"] == 512
+    saved = json.loads((out / "config.json").read_text())
+    assert saved["imitation"]["discriminator"] == "mixed" and saved["imitation"]["reconstruction"] == 0.1
+    assert (out / "checkpoint.pt").is_file() and (out / "demos-pcp-5x5-300-seed0.h5").is_file()
+    # A bad --demos file is one error line and exit 2 (in-process: a second interpreter start costs seconds).
+    from teamgail import cli
+
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main([*args[:-3], "--demos", str(tmp_path / "missing.h5"), "--out", str(tmp_path / "x"), "--no-progress"])
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 2 and "Traceback" not in err and "does not exist" in err
+    assert not (tmp_path / "x").exists()
