@@ -1,10 +1,13 @@
-"""Learning check of the learner (issue 3): `rl` with the differentiable channel on pp-5x5 for 2M env steps.
+"""Train one method on one env for several seeds at a fixed budget of env steps (the learning checks).
 
 Resumable: finished seeds are skipped, killed ones resumed from their checkpoint. Run dirs go to
-results/rl-pp-5x5/seedS (metrics.csv, config.json and summary.json are committed; checkpoints and
+results/METHOD-ENV/seedS (metrics.csv, config.json and summary.json are committed; checkpoints and
 TensorBoard events are not). Prints the final evaluation per seed and their mean.
 
-    .venv/bin/python experiments/rl_learning_check.py [--seeds 0 1 2] [--env-steps 2000000]
+    # issue 3: rl with the differentiable channel on pp-5x5, 2M env steps (target <= 12 steps/episode)
+    .venv/bin/python experiments/train_seeds.py --method rl --env pp-5x5
+    # issue 4: the thesis method without BC at 2M env steps (targets: pp 10.3, pcp 11.6, fc 21.7)
+    .venv/bin/python experiments/train_seeds.py --method ours --env pcp-5x5
 """
 
 from __future__ import annotations
@@ -24,12 +27,13 @@ def main() -> None:
     parser.add_argument("--seeds", nargs="*", type=int, default=[0, 1, 2])
     parser.add_argument("--env-steps", type=int, default=2_000_000)
     parser.add_argument("--env", default="pp-5x5")
+    parser.add_argument("--method", default="rl", choices=["rl", "ours", "nocomm-lfd", "control"])
     parser.add_argument("--out", type=Path, default=Path("results"))
     args = parser.parse_args()
-    cfg = TrainConfig(env=args.env, method="rl", iterations=math.ceil(args.env_steps / 4096), eval_every=10)
+    cfg = TrainConfig(env=args.env, method=args.method, iterations=math.ceil(args.env_steps / 4096), eval_every=10)
     rows = []
     for seed in args.seeds:
-        run_dir = args.out / f"rl-{args.env}" / f"seed{seed}"
+        run_dir = args.out / f"{args.method}-{args.env}" / f"seed{seed}"
         if (run_dir / "summary.json").exists():
             summary = json.loads((run_dir / "summary.json").read_text())
         elif (run_dir / "config.json").exists():
@@ -39,7 +43,7 @@ def main() -> None:
         rows.append(summary)
         print(json.dumps(summary), flush=True)
     finals = [r["final_eval_mean_steps"] for r in rows]
-    print(f"{args.env} rl: final eval steps per episode {finals}; mean {sum(finals) / len(finals):.2f}")
+    print(f"{args.env} {args.method}: final eval steps per episode {finals}; mean {sum(finals) / len(finals):.2f}")
 
 
 if __name__ == "__main__":
