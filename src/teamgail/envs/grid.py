@@ -154,6 +154,12 @@ class GridTables:
         # Pair tables are computed copy-axis-last ([K, M, n]) so numpy's inner loops run over the long
         # copy axis (several times faster than broadcasting over tiny agent axes).
         cells_t = np.ascontiguousarray(cells.T)
+        if w2 == 1:
+            # Vision 0: the window is the own cell, so a channel is "some unit stands here" (no pair table).
+            for ch, ent in (entities or {}).items():
+                here = (cells_t[:, None, :] == np.ascontiguousarray(ent.T)[None, :, :]).any(1)  # [K, n]
+                out[:, :, 2 + ch] = here.T
+            entities = None
         base = self._pair_base(n, k, width)
         for ch, ent in (entities or {}).items():
             ent_t = np.ascontiguousarray(ent.T)  # [M, n]
