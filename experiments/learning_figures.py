@@ -1,0 +1,43 @@
+"""Draw the learning-check figures of docs/results.md from the committed run files under results/.
+
+.venv/bin/python experiments/learning_figures.py      # writes docs/figures/*.png, prints a table
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from teamgail.analysis.curves import plot_learning_curves
+from teamgail.experts.registry import THESIS_TABLE2
+
+RANDOM_PLAY = {"pp-5x5": 19.84, "pcp-5x5": 38.90}
+"""Exact random-play episode lengths (tests/envs/test_contract.py computes them from the rules)."""
+
+
+def main() -> None:
+    """One figure per results/METHOD-ENV directory; a markdown table of final evaluations on stdout."""
+    root, out = Path("results"), Path("docs/figures")
+    print("| method | env | seeds | env steps | final eval steps/episode per seed | mean |")
+    print("|---|---|---|---|---|---|")
+    for group in sorted(p for p in root.iterdir() if p.is_dir()):
+        method, env = group.name.split("-", 1)
+        if env.startswith("lfd-"):  # nocomm-lfd / comm-lfd
+            method, env = f"{method}-lfd", env[4:]
+        runs = sorted(d for d in group.iterdir() if (d / "metrics.csv").exists())
+        if not runs:
+            continue
+        levels = {"expert (Table 2)": THESIS_TABLE2[env][0]}
+        if env in RANDOM_PLAY:
+            levels["random"] = RANDOM_PLAY[env]
+        plot_learning_curves({method: runs}, out / f"{group.name}.png", f"{method} on {env}", levels)
+        done = [json.loads((d / "summary.json").read_text()) for d in runs if (d / "summary.json").exists()]
+        finals = [s["final_eval_mean_steps"] for s in done]
+        mean = f"{sum(finals) / len(finals):.2f}" if finals else "—"
+        steps = max((s["env_steps"] for s in done), default=0)
+        per_seed = ", ".join(f"{f:.2f}" for f in finals)
+        print(f"| {method} | {env} | {len(done)}/{len(runs)} | {steps:,} | {per_seed} | {mean} |")
+
+
+if __name__ == "__main__":
+    main()
