@@ -131,13 +131,16 @@ def _disc(img: np.ndarray, cx: float, cy: float, r: float, colour: np.ndarray) -
     patch[d2 <= inner * inner] = colour
 
 
-def render_rgb(frame: GridFrame, cell: int = 24, show_t: bool = True) -> np.ndarray:
+def render_rgb(frame: GridFrame | np.ndarray, cell: int = 24, show_t: bool = True) -> np.ndarray:
     """The frame as an image, uint8 [H, W, 3] with W = N·cell + 1 and H = W (+ HEADER when ``show_t``).
 
     Targets fill their cells, each later kind as a smaller nested square so overlaps stay
     visible (e.g. a front on a fire); agents are discs in their class colour, packed into a
-    ceil(sqrt(k)) x ceil(sqrt(k)) sub-grid when k agents share a cell.
+    ceil(sqrt(k)) x ceil(sqrt(k)) sub-grid when k agents share a cell. A frame that is already
+    an image (external envs draw themselves, ``envs/external.py``) is returned as is.
     """
+    if isinstance(frame, np.ndarray):
+        return frame
     if cell < 4:
         raise TeamGailError(f"cell must be at least 4 pixels, got {cell}.")
     _check_in_grid(frame)

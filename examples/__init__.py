@@ -1,0 +1,1 @@
+"""Examples for the teamgail tutorials (docs/custom_env.md); importable from the repository root."""
