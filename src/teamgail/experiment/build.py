@@ -7,7 +7,8 @@ import torch
 from torch import nn
 
 from teamgail.algos.imitation import Imitation
-from teamgail.algos.trainer import Learner, make_learner
+from teamgail.algos.ppo import ExtraLoss
+from teamgail.algos.trainer import Learner, RewardFn, RolloutHook, make_learner
 from teamgail.data.dataset import Demonstrations
 from teamgail.data.samplers import demo_sampler, segment_sampler
 from teamgail.discriminators import DiscriminatorTrainer, make_discriminator, make_reward_fn
@@ -26,9 +27,26 @@ _STREAMS = {"reverse": 1, "disc_init": 2, "disc_data": 3, "expert": 4, "bc": 5}
 
 
 def build_env(cfg: TrainConfig, num_envs: int, seed: int | None) -> BatchedEnv:
-    """The run's batched env (wrapped with the Discrete(26) comm action for the discrete-channel baseline)."""
+    """The run's batched env (wrapped with the Discrete(26) comm action for the discrete-channel baselines)."""
     env = make_env(cfg.env, num_envs=num_envs, seed=seed)
     return DiscreteComm(env) if cfg.comm_channel == "discrete" else env
+
+
+def demo_spec(cfg: TrainConfig) -> TeamSpec:
+    """The team spec demonstrations are recorded in: the plain env's, also for the discrete-channel runs.
+
+    Those runs see the demos through ``kmeans_comm_demos`` (in ``build_run``), never as stored.
+    """
+    return make_env(cfg.env, num_envs=1).spec
+
+
+def run_demos(cfg: TrainConfig, demos: Demonstrations | None) -> Demonstrations | None:
+    """The demos as the run's env sees them: with K-means messages in the comm spaces on the discrete channel."""
+    if demos is None or cfg.comm_channel != "discrete":
+        return demos
+    from teamgail.experts.kmeans_comm import kmeans_comm_demos  # lazy: imports scikit-learn
+
+    return kmeans_comm_demos(demos, DiscreteComm(make_env(cfg.env, num_envs=1)).spec)
 
 
 def build_policy(cfg: TrainConfig, env: BatchedEnv, generator: torch.Generator) -> TeamPolicy:
@@ -67,9 +85,14 @@ def build_learner(cfg: TrainConfig) -> Learner:
 
 
 def build_run(cfg: TrainConfig, demos: Demonstrations | None = None) -> tuple[Learner, Imitation | None]:
-    """The learner and, for the imitation methods, the Imitation supplying its hooks (``demos`` validated already)."""
+    """The learner and, for the imitation methods and rl with BC, the Imitation supplying its hooks.
+
+    ``demos`` are in ``demo_spec(cfg)`` (validated already); the discrete channel gets them augmented.
+    """
     learner, reverse = _learner_and_reverse(cfg)
-    return learner, None if cfg.method == "rl" else build_imitation(cfg, learner, reverse, demos)
+    if cfg.method == "rl" and not cfg.uses_demos:
+        return learner, None
+    return learner, build_imitation(cfg, learner, reverse, run_demos(cfg, demos))
 
 
 def _learner_and_reverse(cfg: TrainConfig) -> tuple[Learner, nn.Module | None]:
@@ -92,20 +115,26 @@ def build_imitation(
 ) -> Imitation:
     """Discriminator + trainer, reward transform, samplers over ``demos`` and the loss weights of a resolved config."""
     im, spec = cfg.imitation, learner.env.spec
-    assert im.discriminator is not None and im.disc_lr is not None and im.bc_segments is not None, "resolve() first"
+    assert im.bc_segments is not None, "resolve() the config first"
     if cfg.uses_demos and demos is None:
         raise TeamGailError(f"method {cfg.method!r} needs demonstrations.")
-    kind = "control" if cfg.method == "control" else im.discriminator
+    if cfg.method == "rl":
+        # rl + BC keeps an untrained discriminator (lr unused) only so its Imitation and checkpoint look uniform.
+        kind, lr = "control", 1.0
+    else:
+        assert im.discriminator is not None and im.disc_lr is not None, "resolve() the config first"
+        kind, lr = ("control" if cfg.method == "control" else im.discriminator), im.disc_lr
     disc = make_discriminator(kind, spec, im.disc_hidden, stream_generator(cfg.seed, "disc_init"))
     data_gen = stream_generator(cfg.seed, "disc_data")
-    trainer = DiscriminatorTrainer(disc, im.disc_lr, data_gen)
-    expert = demo_sampler(demos, spec, stream_generator(cfg.seed, "expert")) if cfg.uses_demos else None
+    trainer = DiscriminatorTrainer(disc, lr, data_gen)
+    gail = cfg.uses_demos and cfg.method != "rl"
+    expert = demo_sampler(demos, spec, stream_generator(cfg.seed, "expert")) if gail else None
     bc = None
     if cfg.uses_demos and im.bc != "none":
         assert demos is not None and cfg.model.hidden is not None
         bc_gen = stream_generator(cfg.seed, "bc")
         bc = segment_sampler(demos, spec, cfg.ppo.segment_length, im.bc_segments, cfg.model.hidden, bc_gen)
-    return Imitation(
+    return (EnvRewardBC if cfg.method == "rl" else Imitation)(
         learner.policy,
         trainer,
         expert,
@@ -117,3 +146,11 @@ def build_imitation(
         bc_weight=cfg.online_bc_weight,
         disc_batch=im.disc_batch,
     )
+
+
+class EnvRewardBC(Imitation):
+    """rl with behavioural cloning: the env's reward, no discriminator steps, only the λ2·L_BC loss (fig. 3)."""
+
+    def hooks(self) -> dict[str, RewardFn | RolloutHook | ExtraLoss | None]:
+        """Only ``extra_loss`` (None without online BC, e.g. bc pretrain)."""
+        return {"reward_fn": None, "on_rollout": None, "extra_loss": self.extra_loss if self.bc_weight > 0 else None}

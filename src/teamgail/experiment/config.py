@@ -18,7 +18,7 @@ from teamgail.algos.ppo import PPOConfig
 from teamgail.envs.registry import check_env_id
 from teamgail.errors import TeamGailError
 
-Method = Literal["rl", "ours", "nocomm-lfd", "control"]
+Method = Literal["rl", "ours", "nocomm-lfd", "comm-lfd", "control"]
 CommMode = Literal["none", "concat", "attention"]
 Preset = Literal["auto", "easy", "medium", "hard"]
 DiscriminatorKind = Literal["local", "central", "mixed"]
@@ -105,11 +105,13 @@ class TrainConfig:
     env: str = "pcp-5x5"
     """Environment id (see `teamgail envs`)."""
     method: Method = "rl"
-    """rl = environment reward; ours = differentiable channel + mixed discriminator + reconstruction (+ online BC
-    medium/hard); nocomm-lfd = MA-GAIL without communication, local discriminator; control = ours with an
-    untrained discriminator and no demonstrations."""
+    """rl = environment reward (+ BC only when imitation.bc is set); ours = differentiable channel + mixed
+    discriminator + reconstruction (+ online BC medium/hard); nocomm-lfd = MA-GAIL without communication, local
+    discriminator; comm-lfd = MA-GAIL through the Discrete(26) comm action with K-means messages added to the
+    demos, local discriminator (thesis §5.2); control = ours with an untrained discriminator and no demos."""
     comm_channel: Literal["differentiable", "discrete"] = "differentiable"
-    """rl only: learn communication through the differentiable channel, or through a Discrete(26) comm action."""
+    """rl: learn communication through the differentiable channel, or through a Discrete(26) comm action
+    (comm-lfd always uses the discrete one)."""
     preset: Preset = "auto"
     """Thesis hyperparameters per difficulty; auto picks the env's (easy 5×5, medium 10×10, hard 20×20)."""
     iterations: int | None = None
@@ -147,8 +149,10 @@ class TrainConfig:
 
     @property
     def uses_demos(self) -> bool:
-        """The method learns from demonstrations (every imitation method but the control)."""
-        return self.method in ("ours", "nocomm-lfd")
+        """The run learns from demonstrations (every imitation method but the control; rl with BC)."""
+        if self.method == "rl":
+            return self.imitation.bc not in (None, "none")
+        return self.method in ("ours", "nocomm-lfd", "comm-lfd")
 
     @property
     def online_bc_weight(self) -> float:
@@ -159,18 +163,28 @@ class TrainConfig:
 def resolve(cfg: TrainConfig) -> TrainConfig:
     """A fully specified copy of ``cfg``: preset values filled in, every field checked (TeamGailError)."""
     check_env_id(cfg.env)
+    for where, value in (
+        ("iterations", cfg.iterations),
+        ("model.hidden", cfg.model.hidden),
+        ("model.critic_hidden", cfg.model.critic_hidden),
+        ("imitation.bc_segments", cfg.imitation.bc_segments),
+    ):
+        if value is not None and value < 1:  # checked here: the preset fill-in below (`x or preset`) would hide a 0
+            raise TeamGailError(f"{where} must be a positive integer, got {value}.")
     p = PRESETS[cfg.difficulty]
+    if cfg.method == "comm-lfd":  # the baseline talks through the env's comm action only (thesis §5.2)
+        cfg = dataclasses.replace(cfg, comm_channel="discrete")
     model = dataclasses.replace(
         cfg.model,
         hidden=cfg.model.hidden or p.hidden,
-        comm=cfg.model.comm or ("none" if cfg.method == "nocomm-lfd" else p.comm),
+        comm=cfg.model.comm or ("none" if cfg.method in ("nocomm-lfd", "comm-lfd") else p.comm),
         critic_hidden=cfg.model.critic_hidden or cfg.model.hidden or p.hidden,
     )
     default_b = PPOConfig().segments_per_minibatch
     ppo = cfg.ppo
     if ppo.segments_per_minibatch == default_b and p.segments_per_minibatch != default_b:
         ppo = dataclasses.replace(ppo, segments_per_minibatch=p.segments_per_minibatch)
-    imitation = cfg.imitation if cfg.method == "rl" else _resolve_imitation(cfg, p, ppo.segments_per_minibatch)
+    imitation = _resolve_imitation(cfg, p, ppo.segments_per_minibatch)
     out = dataclasses.replace(
         cfg,
         preset=cfg.difficulty,
@@ -184,16 +198,26 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
 
 
 def _resolve_imitation(cfg: TrainConfig, p: PresetValues, segments: int) -> ImitationConfig:
-    """Method defaults, then presets, for every None field of the imitation config."""
+    """Method defaults, then presets, for every None field of the imitation config (rl: only its BC fields)."""
     im = cfg.imitation
-    kind = im.discriminator or ("local" if cfg.method == "nocomm-lfd" else "mixed")
+    if cfg.method == "rl":
+        # rl has no discriminator; only an explicit BC mode (fig. 3 adds online BC to every method) is resolved.
+        if im.bc in (None, "none"):
+            return im
+        return dataclasses.replace(
+            im,
+            bc_weight=im.bc_weight if im.bc_weight is not None else p.bc_weight,
+            bc_segments=im.bc_segments or segments,
+            demo_seed=im.demo_seed if im.demo_seed is not None else cfg.seed,
+        )
+    kind = im.discriminator or ("local" if cfg.method in ("nocomm-lfd", "comm-lfd") else "mixed")
     return dataclasses.replace(
         im,
         discriminator=kind,
         disc_lr=im.disc_lr if im.disc_lr is not None else (1e-3 if kind == "central" else 1e-5),
         reconstruction=im.reconstruction
         if im.reconstruction is not None
-        else (0.0 if cfg.method == "nocomm-lfd" else p.reconstruction),
+        else (0.0 if cfg.method in ("nocomm-lfd", "comm-lfd") else p.reconstruction),
         bc=im.bc or ("none" if cfg.method == "control" else p.bc),
         bc_weight=im.bc_weight if im.bc_weight is not None else p.bc_weight,
         bc_segments=im.bc_segments or segments,
@@ -215,9 +239,16 @@ def validate(cfg: TrainConfig) -> None:
         value = getattr(cfg.ppo, f.name)
         if isinstance(value, float) and not math.isfinite(value):
             raise TeamGailError(f"ppo.{f.name} must be a finite number, got {value}.")
-    if cfg.comm_channel == "discrete" and cfg.method != "rl":
-        raise TeamGailError("comm_channel 'discrete' is only available with method 'rl'.")
-    if cfg.method != "rl":
+    for name in ("adam_eps", "value_coef", "entropy_coef"):
+        if getattr(cfg.ppo, name) < 0:
+            raise TeamGailError(f"ppo.{name} must be ≥ 0, got {getattr(cfg.ppo, name)}.")
+    if not 0 <= cfg.seed < 2**32:  # numpy refuses negative seeds, torch those of 2**64 and more
+        raise TeamGailError(f"seed must be an integer in [0, 2**32), got {cfg.seed}.")
+    if cfg.comm_channel == "discrete" and cfg.method not in ("rl", "comm-lfd"):
+        raise TeamGailError("comm_channel 'discrete' is only available with method 'rl' (comm-lfd always uses it).")
+    if cfg.method == "comm-lfd" and cfg.comm_channel != "discrete":
+        raise TeamGailError("method 'comm-lfd' talks through the discrete comm action; drop comm_channel.")
+    if cfg.method != "rl" or cfg.uses_demos:
         _validate_imitation(cfg)
     steps = cfg.ppo.rollout_steps // cfg.num_envs
     if steps < cfg.ppo.segment_length or steps % cfg.ppo.segment_length:
@@ -242,8 +273,10 @@ def _validate_imitation(cfg: TrainConfig) -> None:
         raise TeamGailError(f"imitation.demo_seed must be ≥ 0, got {im.demo_seed}.")
     if cfg.method == "ours" and comm == "none":
         raise TeamGailError("method 'ours' learns a differentiable channel; use method 'nocomm-lfd' for comm 'none'.")
-    if cfg.method == "nocomm-lfd" and comm not in (None, "none"):
-        raise TeamGailError(f"method 'nocomm-lfd' has no communication; drop model.comm {comm!r} or use 'ours'.")
+    if cfg.method in ("nocomm-lfd", "comm-lfd") and comm not in (None, "none"):
+        raise TeamGailError(
+            f"method {cfg.method!r} has no communication network; drop model.comm {comm!r} or use 'ours'."
+        )
     if (im.reconstruction or 0.0) > 0 and comm == "none":
         raise TeamGailError("reconstruction (imitation.reconstruction > 0) needs a comm channel; set it to 0.")
     if cfg.method == "control":
@@ -288,6 +321,8 @@ def load_config(path: Path) -> TrainConfig:
         data = json.loads(text)
     except json.JSONDecodeError as err:
         raise TeamGailError(f"config {path} is not valid JSON ({err.msg} at line {err.lineno}).") from None
+    except (ValueError, RecursionError) as err:  # an integer of > 4300 digits; nesting deeper than the stack
+        raise TeamGailError(f"config {path} is not a usable JSON document ({type(err).__name__}).") from None
     cfg = from_dict(TrainConfig, data, where=str(path))
     validate(cfg)
     return cfg

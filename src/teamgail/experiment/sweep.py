@@ -1,0 +1,227 @@
+"""Sweeps: the one trial function (run, resume or skip; failures recorded), the driver, the local process pool.
+
+The same ``run_trial`` serves every backend (``sweep_ray`` for Ray Tune). A sweep writes
+``<results>/<name>/sweep.json`` after every trial: each trial's status (finished, skipped, failed,
+pending), wall seconds, final evaluation and error. A failed trial's traceback is in its
+``error.txt``; rerunning the sweep retries it (an interrupted one resumes from its checkpoint).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+import traceback
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any, Literal
+
+from teamgail.atomic import write_text
+from teamgail.errors import TeamGailError
+from teamgail.experiment.config import TrainConfig, load_config, resolve, to_dict
+from teamgail.experiment.spec import ExpertTrialConfig, SweepSpec, Trial, load_spec
+
+__all__ = ["ResultFn", "load_spec", "run_local", "run_sweep", "run_trial", "sweep_command"]
+
+ResultFn = Callable[[dict[str, Any]], None]
+"""Called in the driver with each trial's result row as it arrives."""
+
+
+def run_trial(trial: Trial) -> dict[str, Any]:
+    """Run, resume or skip one trial; never raises for a failing run (recorded in error.txt and the result)."""
+    t0 = time.perf_counter()
+    d = trial.run_dir
+    try:
+        status = trial.status()
+        if status != "new" and trial.kind == "train":
+            _check_saved_config(trial)
+        if status == "done":
+            return _result(trial, "skipped", t0, json.loads((d / "summary.json").read_text()))
+        d.mkdir(parents=True, exist_ok=True)
+        info = {"spec": trial.spec, "variant": trial.variant, "point": dict(trial.point), "seed": trial.seed}
+        write_text(d / "trial.json", json.dumps(info, indent=2) + "\n")
+        summary = _execute(trial, status)
+    except Exception as err:  # a failing trial is recorded and the sweep goes on (KeyboardInterrupt is not caught)
+        d.mkdir(parents=True, exist_ok=True)
+        write_text(d / "error.txt", traceback.format_exc())
+        return _result(trial, "failed", t0, error=f"{type(err).__name__}: {err}")
+    (d / "error.txt").unlink(missing_ok=True)
+    return _result(trial, "finished", t0, summary)
+
+
+def _execute(trial: Trial, status: str) -> dict[str, Any]:
+    from teamgail.experiment import run  # lazy: a spec loads without torch
+
+    if trial.kind == "expert":
+        return _run_expert(trial)
+    assert isinstance(trial.config, TrainConfig)
+    if status == "interrupted":
+        return run.resume(trial.run_dir)
+    return run.train(trial.config, run_dir=trial.run_dir)
+
+
+def _run_expert(trial: Trial) -> dict[str, Any]:
+    from teamgail.experts.evaluate import evaluate_expert
+    from teamgail.experts.registry import THESIS_TABLE2
+
+    cfg = trial.config
+    assert isinstance(cfg, ExpertTrialConfig)
+    stats = evaluate_expert(cfg.env, cfg.episodes, cfg.seed, num_envs=cfg.num_envs)
+    thesis = THESIS_TABLE2.get(cfg.env, (float("nan"), float("nan")))
+    summary = {
+        "env": cfg.env,
+        "method": "expert",
+        "seed": cfg.seed,
+        "episodes": stats.episodes,
+        "mean_steps": stats.mean,
+        "std_steps": stats.std,
+        "sem_steps": stats.sem,
+        "success_rate": stats.success_rate,
+        "thesis_mean_steps": thesis[0],
+        "thesis_std_steps": thesis[1],
+    }
+    write_text(trial.run_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def _check_saved_config(trial: Trial) -> None:
+    """A run dir from an older version of the spec is not silently resumed or counted as done."""
+    want = resolve(trial.config)  # type: ignore[arg-type]
+    if want.demos is not None:
+        want = dataclasses.replace(want, demos=str(Path(want.demos).resolve()))
+    if to_dict(resolve(load_config(trial.run_dir / "config.json"))) != to_dict(want):
+        raise TeamGailError(
+            f"{trial.run_dir} holds a run of a different config than the spec's; delete it or rename the spec."
+        )
+
+
+def _result(trial: Trial, status: str, t0: float, summary: dict[str, Any] | None = None, error: str = "") -> dict:
+    summary = summary or {}
+    return {
+        "trial": trial.label,
+        "run_dir": str(trial.run_dir),
+        "status": status,
+        "seconds": time.perf_counter() - t0,
+        "final_eval_mean_steps": summary.get("final_eval_mean_steps", summary.get("mean_steps")),
+        "env_steps": summary.get("env_steps"),
+        "error": error,
+    }
+
+
+# --- sweep driver and the local backend ---------------------------------------------------------
+
+
+def run_sweep(
+    spec: SweepSpec,
+    backend: Literal["local", "ray"] = "local",
+    workers: int | None = None,
+    address: str | None = None,
+    max_trials: int | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Run every unfinished trial (at most ``max_trials``) on ``backend``; writes and returns ``sweep.json``."""
+    if workers is not None and workers < 1:
+        raise TeamGailError(f"--workers must be a positive integer, got {workers}.")
+    if max_trials is not None and max_trials < 0:
+        raise TeamGailError(f"--max-trials must be ≥ 0, got {max_trials}.")
+    results: dict[str, dict[str, Any]] = {}
+    todo: list[Trial] = []
+    for t in spec.trials:
+        if t.status() == "done":
+            results[t.label] = run_trial(t)  # cheap: checks the saved config, reads the summary
+        elif max_trials is None or len(todo) < max_trials:
+            todo.append(t)
+        else:
+            results[t.label] = {"trial": t.label, "run_dir": str(t.run_dir), "status": "pending", "error": ""}
+    spec.root.mkdir(parents=True, exist_ok=True)
+
+    def record(result: dict[str, Any]) -> None:
+        results[result["trial"]] = result
+        _write_report(spec, results)
+
+    _write_report(spec, results)
+    if todo:
+        if backend == "local":
+            run_local(todo, workers or os.cpu_count() or 1, record, progress)
+        elif backend == "ray":
+            from teamgail.experiment.sweep_ray import run_ray
+
+            run_ray(todo, workers, address, spec.root / "_ray", record, progress)
+        else:
+            raise TeamGailError(f"unknown backend {backend!r}; use local or ray.")
+    return _write_report(spec, results)
+
+
+def run_local(trials: Sequence[Trial], workers: int, on_result: ResultFn, progress: bool = True) -> None:
+    """Run ``trials`` in a pool of ``workers`` processes (one torch thread each); 1 = in this process."""
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(trials), disable=not progress, desc="trials", unit="run")
+    if workers == 1:
+        for t in trials:
+            _report(bar, on_result, run_trial(t))
+        bar.close()
+        return
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures.process import BrokenProcessPool
+
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+        os.environ.setdefault(var, "1")  # inherited by the workers: one core each (torch_threads does torch's)
+    # spawn, not fork: the driver may hold threads (tqdm, torch) that a forked child would inherit half-locked.
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=min(workers, len(trials)), mp_context=ctx) as pool:
+        futures = {pool.submit(run_trial, t): t for t in trials}
+        for fut in as_completed(futures):
+            try:
+                result = fut.result()
+            except BrokenProcessPool as err:  # a worker was killed (e.g. out of memory): rerun the sweep to resume
+                result = _result(futures[fut], "failed", time.perf_counter(), error=f"worker died: {err}")
+            _report(bar, on_result, result)
+    bar.close()
+
+
+def _report(bar: Any, on_result: ResultFn, result: dict[str, Any]) -> None:
+    on_result(result)
+    bar.update(1)
+    if result["status"] == "failed":
+        bar.write(f"failed: {result['trial']}: {result['error']}")
+
+
+def _write_report(spec: SweepSpec, results: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    order = [t.label for t in spec.trials]
+    rows = [results[k] for k in order if k in results]
+    counts: dict[str, int] = {}
+    for r in rows:
+        counts[r["status"]] = counts.get(r["status"], 0) + 1
+    report = {"spec": spec.name, "kind": spec.kind, "trials": len(order), "counts": counts, "results": rows}
+    write_text(spec.root / "sweep.json", json.dumps(report, indent=2) + "\n")
+    return report
+
+
+def sweep_command(
+    path: Path,
+    backend: Literal["local", "ray"],
+    workers: int | None,
+    address: str | None,
+    results: Path,
+    max_trials: int | None,
+    iterations_override: int | None,
+    dry_run: bool,
+    progress: bool,
+) -> str:
+    """``teamgail sweep``: load the spec, list it (dry run) or run it; the text to print."""
+    spec = load_spec(path, results=results, iterations_override=iterations_override)
+    if dry_run:
+        rows = [f"{t.status():11s} {t.label}  ->  {t.run_dir}" for t in spec.trials]
+        return "\n".join([*rows, f"{len(spec.trials)} trials of {spec.name}"])
+    if address is not None and backend != "ray":
+        raise TeamGailError("--address is for the ray backend; add --backend ray.")
+    report = run_sweep(spec, backend, workers, address, max_trials, progress)
+    failed = [
+        f"failed: {r['trial']}: {r['error']} (see {r['run_dir']}/error.txt)"
+        for r in report["results"]
+        if r["status"] == "failed"
+    ]
+    return "\n".join([f"{spec.name}: {report['counts']} -> {spec.root / 'sweep.json'}", *failed])

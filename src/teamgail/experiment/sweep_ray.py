@@ -1,0 +1,104 @@
+"""The Ray Tune sweep backend: the same ``run_trial`` as the local pool, with Tune as the orchestrator.
+
+Tune schedules one trial per ``{"cpu": torch_threads}`` bundle, on a local Ray instance (``workers``
+CPUs) or on a cluster (``address`` or ``RAY_ADDRESS``); on a cluster the results directory must be
+on a file system every node sees, since trials write their run directories themselves. Resuming,
+skipping and error recording are ``run_trial``'s, so Tune's own fault tolerance is switched off
+(``max_failures=0``) and its experiment state (under ``<results>/<name>/_ray``) is disposable.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from teamgail.errors import TeamGailError
+from teamgail.experiment.config import TrainConfig
+from teamgail.experiment.spec import Trial
+from teamgail.experiment.sweep import ResultFn, run_trial
+
+RESULT_KEYS = ("trial", "run_dir", "status", "seconds", "final_eval_mean_steps", "env_steps", "error")
+"""The fields of ``run_trial``'s result row (Tune adds its own bookkeeping keys to each report)."""
+
+
+def _import_ray() -> tuple[Any, Any]:
+    try:
+        import ray
+        from ray import tune
+    except ImportError:
+        raise TeamGailError(
+            "the ray backend needs Ray Tune: pip install 'teamgail[ray]' (or use --backend local)."
+        ) from None
+    return ray, tune
+
+
+def _tune_trial(config: dict[str, Any], trials: Sequence[Trial]) -> None:
+    """A Tune function trainable: run one trial and report its result row (strings included) once."""
+    from ray import tune
+
+    tune.report(run_trial(trials[config["index"]]))
+
+
+def run_ray(
+    trials: Sequence[Trial],
+    workers: int | None,
+    address: str | None,
+    storage: Path,
+    on_result: ResultFn,
+    progress: bool = True,
+) -> None:
+    """Run ``trials`` as a Tune grid over their indices; ``on_result`` gets each result row as it arrives."""
+    ray, tune = _import_ray()
+    from tqdm import tqdm
+
+    cpus = max(1, max(t.config.torch_threads if isinstance(t.config, TrainConfig) else 1 for t in trials))
+    cluster = address or os.environ.get("RAY_ADDRESS")
+    started = not ray.is_initialized()
+    if started:
+        kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False}
+        if cluster:
+            kwargs["address"] = cluster
+        else:
+            kwargs["num_cpus"] = (workers or os.cpu_count() or 1) * cpus
+        ray.init(**kwargs)
+    bar = tqdm(total=len(trials), disable=not progress, desc="trials (ray)", unit="run")
+    seen: set[int] = set()
+
+    class _Progress(tune.Callback):  # runs in the driver: the local bar and sweep.json as results arrive
+        def on_trial_result(self, iteration: int, trials: list, trial: Any, result: dict, **info: Any) -> None:
+            index = trial.config["index"]
+            if index not in seen and "status" in result:
+                seen.add(index)
+                on_result({k: result.get(k) for k in RESULT_KEYS})
+                bar.update(1)
+                if result["status"] == "failed":
+                    bar.write(f"failed: {result['trial']}: {result['error']}")
+
+    try:
+        tuner = tune.Tuner(
+            tune.with_resources(tune.with_parameters(_tune_trial, trials=list(trials)), {"cpu": cpus}),
+            param_space={"index": tune.grid_search(list(range(len(trials))))},
+            tune_config=tune.TuneConfig(max_concurrent_trials=workers),
+            run_config=tune.RunConfig(
+                name=f"sweep-{int(time.time())}",
+                storage_path=str(Path(storage).resolve()),
+                failure_config=tune.FailureConfig(max_failures=0),
+                callbacks=[_Progress()],
+                verbose=0,
+            ),
+        )
+        grid = tuner.fit()
+        for res in grid:  # a trial Tune itself lost (e.g. its node died) never reported: record it
+            index = res.config["index"]
+            if index not in seen:
+                t = trials[index]
+                error = f"ray trial did not report: {res.error}"
+                on_result({"trial": t.label, "run_dir": str(t.run_dir), "status": "failed", "error": error})
+                bar.update(1)
+    finally:
+        bar.close()
+        if started:
+            ray.shutdown()

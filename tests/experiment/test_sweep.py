@@ -1,0 +1,207 @@
+"""Experiment specs and sweeps: parsing and validation, local pool, skip/resume, failure recording, Ray backend."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import pytest
+
+from teamgail.errors import TeamGailError
+from teamgail.experiment import run as run_mod
+from teamgail.experiment.config import TrainConfig
+from teamgail.experiment.spec import load_spec
+from teamgail.experiment.sweep import run_sweep
+
+EXPERIMENTS = Path(__file__).resolve().parents[2] / "experiments"
+
+TINY_BASE = """
+[base]
+env = "pcp-5x5"
+iterations = 2
+num_envs = 16
+eval_every = 1
+eval_episodes = 5
+checkpoint_every = 1
+ppo.rollout_steps = 256
+ppo.epochs = 1
+imitation.demo_steps = 200
+"""
+
+
+def _spec(tmp_path: Path, body: str, name: str = "tiny") -> Path:
+    path = tmp_path / f"{name}.toml"
+    path.write_text(body)
+    return path
+
+
+def _two_by_two(tmp_path: Path) -> Path:
+    """2 discriminators × 2 seeds of the thesis method on pcp-5x5, a few seconds each."""
+    return _spec(
+        tmp_path,
+        "seeds = [0, 1]\n" + TINY_BASE + '\n[grid]\nimitation.discriminator = ["local", "mixed"]\n'
+        '\n[[variants]]\nname = "ours"\nmethod = "ours"\n',
+    )
+
+
+def test_spec_expands_variants_grid_and_seeds_deterministically(tmp_path: Path) -> None:
+    body = (
+        'name = "demo"\nseeds = [2, 0]\n[base]\niterations = 3\nimitation.bc = "none"\n'
+        '[grid]\nenv = ["pp-5x5", "fc-5x5"]\nppo.lr = [0.001, 0.0001]\n'
+        '[[variants]]\nname = "ours"\nmethod = "ours"\n'
+        '[[variants]]\nname = "rl"\nmethod = "rl"\ncomm_channel = "discrete"\n'
+    )
+    spec = load_spec(_spec(tmp_path, body), results=tmp_path / "res")
+    assert spec.name == "demo" and len(spec.trials) == 2 * 2 * 2 * 2
+    first = spec.trials[0]
+    assert first.run_dir == (tmp_path / "res" / "demo" / "ours" / "env=pp-5x5,ppo.lr=0.001" / "seed2").resolve()
+    assert isinstance(first.config, TrainConfig)
+    assert (first.config.method, first.config.seed, first.config.iterations) == ("ours", 2, 3)
+    assert first.config.ppo.lr == 0.001 and first.config.imitation.bc == "none"
+    rl = [t for t in spec.trials if t.variant == "rl"]
+    assert all(t.config.comm_channel == "discrete" for t in rl)
+    assert len({t.run_dir for t in spec.trials}) == len(spec.trials)
+    again = load_spec(_spec(tmp_path, body), results=tmp_path / "res")
+    assert [t.run_dir for t in again.trials] == [t.run_dir for t in spec.trials]
+    smoke = load_spec(_spec(tmp_path, body), results=tmp_path / "res", iterations_override=1)
+    assert smoke.root.name == "demo@it1" and all(t.config.iterations == 1 for t in smoke.trials)
+
+
+@pytest.mark.parametrize(
+    ("body", "needle"),
+    [
+        ("[base]\nimitation.discriminatr = 'local'\n", "unknown field"),
+        ("[base]\nmethod = 'magic'\n", "method must be one of"),
+        ("[base]\nnum_envs = 0\n", "num_envs must be a positive integer"),
+        ("[base]\nenv = 'pp-7x7'\n", "pp-7x7"),
+        ("[base]\nseed = 3\n", "list the seeds"),
+        ("seeds = [0, 0]\n", "duplicates"),
+        ("colour = 'red'\n", "unknown top-level"),
+        ("[grid]\nenv = 'pp-5x5'\n", "non-empty list"),
+        ("[grid]\nenv = ['pp-5x5']\n[[variants]]\nname = 'a'\nenv = 'fc-5x5'\n", "both set env"),
+        ("[[variants]]\nname = 'a'\n[[variants]]\nname = 'a'\n", "two variants"),
+        ("[[variants]]\nname = '../up'\n", "plain name"),
+        ("[base]\nmethod = 'ours'\ncomm_channel = 'discrete'\n", "only available with method 'rl'"),
+        ("[base\n", "not valid TOML"),
+    ],
+)
+def test_bad_specs_fail_with_one_clear_error(tmp_path: Path, body: str, needle: str) -> None:
+    with pytest.raises(TeamGailError, match=needle) as err:
+        load_spec(_spec(tmp_path, body, name="bad"), results=tmp_path)
+    assert "\n" not in str(err.value) and "bad.toml" in str(err.value)
+
+
+@pytest.mark.parametrize(
+    ("name", "trials"),
+    [("fig2", 36), ("fig3", 72), ("fig4", 45), ("fig5", 30), ("fig6", 54), ("table2", 9), ("grid", 864)],
+)
+def test_checked_in_specs_validate(tmp_path: Path, name: str, trials: int) -> None:
+    spec = load_spec(EXPERIMENTS / f"{name}.toml", results=tmp_path)
+    assert len(spec.trials) == trials
+    seeds = {t.seed for t in spec.trials}
+    assert seeds == {0} if name == "table2" else seeds == {0, 1, 2}
+
+
+def test_fig_specs_encode_the_thesis_settings(tmp_path: Path) -> None:
+    from teamgail.experiment.config import resolve
+
+    fig2 = load_spec(EXPERIMENTS / "fig2.toml", results=tmp_path)
+    assert {t.variant for t in fig2.trials} == {"ours", "comm-lfd", "rl", "nocomm-lfd"}
+    assert all(resolve(t.config).imitation.bc == "none" and t.config.iterations == 500 for t in fig2.trials)
+    fig3 = [resolve(t.config) for t in load_spec(EXPERIMENTS / "fig3.toml", results=tmp_path).trials]
+    assert all(c.online_bc_weight > 0 and c.iterations == 200 for c in fig3)
+    fig4 = [resolve(t.config) for t in load_spec(EXPERIMENTS / "fig4.toml", results=tmp_path).trials]
+    assert {c.imitation.discriminator for c in fig4} == {"local", "central", "mixed"}
+    assert all(c.online_bc_weight == 0 for c in fig4)
+    fig6 = [resolve(t.config) for t in load_spec(EXPERIMENTS / "fig6.toml", results=tmp_path).trials]
+    assert all(c.online_bc_weight > 0 for c in fig6 if c.imitation.bc == "online")
+
+
+def test_local_pool_sweep_then_skip_finished(tmp_path: Path) -> None:
+    spec = load_spec(_two_by_two(tmp_path), results=tmp_path / "res")
+    t0 = time.perf_counter()
+    report = run_sweep(spec, workers=2, progress=False)
+    wall = time.perf_counter() - t0
+    assert report["counts"] == {"finished": 4}, report
+    for t in spec.trials:
+        assert (t.run_dir / "summary.json").is_file() and not (t.run_dir / "error.txt").exists()
+        info = json.loads((t.run_dir / "trial.json").read_text())
+        assert info["point"] == {"imitation.discriminator": t.config.imitation.discriminator}
+    assert json.loads((spec.root / "sweep.json").read_text())["counts"] == {"finished": 4}
+    print(f"local 2x2 sweep, 2 workers: {wall:.1f} s")
+    stamps = {t.run_dir: (t.run_dir / "metrics.csv").stat().st_mtime_ns for t in spec.trials}
+    again = run_sweep(spec, workers=2, progress=False)
+    assert again["counts"] == {"skipped": 4}
+    assert all((d / "metrics.csv").stat().st_mtime_ns == s for d, s in stamps.items())
+
+
+def test_interrupted_trial_is_resumed_exactly(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    body = "seeds = [0]\n" + TINY_BASE.replace("iterations = 2", "iterations = 3") + '[[variants]]\nname = "rl"\n'
+    spec = load_spec(_spec(tmp_path, body), results=tmp_path / "res")
+    (trial,) = spec.trials
+    reference = run_mod.train(trial.config, run_dir=tmp_path / "reference")
+    real, calls = run_mod.train_iteration, {"n": 0}
+
+    def dying(learner, *a, **kw):  # type: ignore[no-untyped-def]
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt("killed")
+        return real(learner, *a, **kw)
+
+    monkeypatch.setattr(run_mod, "train_iteration", dying)
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(spec, workers=1, progress=False)
+    assert trial.status() == "interrupted"
+    monkeypatch.setattr(run_mod, "train_iteration", real)
+    report = run_sweep(spec, workers=1, progress=False)
+    assert report["counts"] == {"finished": 1}
+    strip = lambda rows: [{k: v for k, v in r.items() if not k.startswith("time_")} for r in rows]  # noqa: E731
+    got = strip(run_mod.MetricsFile.read(trial.run_dir / "metrics.csv"))
+    want = strip(run_mod.MetricsFile.read(tmp_path / "reference" / "metrics.csv"))
+    assert got == want
+    assert json.loads((trial.run_dir / "summary.json").read_text())["env_steps"] == reference["env_steps"]
+
+
+def test_failing_trial_recorded_while_the_others_finish(tmp_path: Path) -> None:
+    body = (
+        "seeds = [0]\n" + TINY_BASE + '\n[[variants]]\nname = "ok"\nmethod = "ours"\n'
+        '\n[[variants]]\nname = "broken"\nmethod = "ours"\ndemos = "/nonexistent/demos.h5"\n'
+    )
+    spec = load_spec(_spec(tmp_path, body), results=tmp_path / "res")
+    report = run_sweep(spec, workers=1, progress=False)  # in-process; the pool runs the same run_trial
+    assert report["counts"] == {"finished": 1, "failed": 1}
+    broken = next(t for t in spec.trials if t.variant == "broken")
+    row = next(r for r in report["results"] if r["status"] == "failed")
+    assert row["run_dir"] == str(broken.run_dir) and "nonexistent" in row["error"]
+    assert "Traceback" in (broken.run_dir / "error.txt").read_text()
+    ok = next(t for t in spec.trials if t.variant == "ok")
+    assert (ok.run_dir / "summary.json").is_file()
+
+
+def test_changed_spec_is_not_mistaken_for_a_finished_run(tmp_path: Path) -> None:
+    body = "seeds = [0]\n" + TINY_BASE + '[[variants]]\nname = "rl"\n'
+    path = _spec(tmp_path, body)
+    assert run_sweep(load_spec(path, results=tmp_path / "res"), workers=1, progress=False)["counts"] == {"finished": 1}
+    path.write_text(body.replace("eval_episodes = 5", "eval_episodes = 6"))
+    report = run_sweep(load_spec(path, results=tmp_path / "res"), workers=1, progress=False)
+    assert report["counts"] == {"failed": 1} and "different config" in report["results"][0]["error"]
+
+
+def test_max_trials_leaves_the_rest_pending(tmp_path: Path) -> None:
+    spec = load_spec(_two_by_two(tmp_path), results=tmp_path / "res", iterations_override=1)
+    report = run_sweep(spec, workers=1, max_trials=1, progress=False)
+    assert report["counts"] == {"finished": 1, "pending": 3}
+
+
+@pytest.mark.slow
+def test_ray_backend_runs_the_same_trials(tmp_path: Path) -> None:
+    """Ray Tune on a local instance (start-up alone takes ~10 s); the same run dirs, then skipped."""
+    pytest.importorskip("ray")
+    spec = load_spec(_two_by_two(tmp_path), results=tmp_path / "res", iterations_override=1)
+    t0 = time.perf_counter()
+    report = run_sweep(spec, backend="ray", workers=2, progress=False)
+    print(f"ray 2x2 sweep, 2 workers: {time.perf_counter() - t0:.1f} s")
+    assert report["counts"] == {"finished": 4}, report
+    assert all((t.run_dir / "summary.json").is_file() for t in spec.trials)
+    assert run_sweep(spec, backend="ray", workers=2, progress=False)["counts"] == {"skipped": 4}
