@@ -6,7 +6,9 @@ stderr with exit status 2 — never a traceback.
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Annotated, Literal
@@ -17,6 +19,7 @@ from teamgail.errors import TeamGailError
 from teamgail.experiment.config import TrainConfig
 
 EnvId = Annotated[str, tyro.conf.Positional, tyro.conf.arg(metavar="ENV_ID")]
+SEED_LIMIT = 2**32
 
 
 def expert(env_id: EnvId, episodes: int = 2000, seed: int = 0, num_envs: int = 64) -> None:
@@ -32,6 +35,7 @@ def expert(env_id: EnvId, episodes: int = 2000, seed: int = 0, num_envs: int = 6
     from teamgail.experts.registry import THESIS_TABLE2
 
     _positive(episodes=episodes, num_envs=num_envs)
+    _check_seed(seed)
     stats = evaluate_expert(env_id, episodes, seed, num_envs=num_envs, progress=True)
     mean, std = THESIS_TABLE2[env_id]
     print(
@@ -48,25 +52,53 @@ def demos(
     num_envs: int = 16,
     force: bool = False,
     max_steps: int | None = None,
+    expert: str | None = None,
+    from_arrays: Path | None = None,
 ) -> None:
-    """Generate expert demonstrations and write them as a validated HDF5 dataset (docs/datasets.md).
+    """Generate expert demonstrations (or convert recorded arrays) into a validated HDF5 dataset (docs/datasets.md).
 
     Args:
-        env_id: Registered environment id, e.g. pcp-5x5.
+        env_id: Env id, e.g. pcp-5x5, or package.module:factory for your own PettingZoo env (docs/custom_env.md).
         out: Output file (.h5); written atomically.
         steps: Minimum number of transitions; whole episodes only.
         seed: Seed of the environments and the expert.
         num_envs: Copies stepped together.
         force: Overwrite an existing output file.
         max_steps: Episode horizon override (default: the registry's).
+        expert: package.module:name of your expert: a TeamController subclass or a team function obs -> actions
+            (default: the thesis heuristic of the env). Importing it runs that module's code.
+        from_arrays: Convert this .npz of recorded per-agent arrays instead of running an expert (docs/custom_env.md).
     """
     from teamgail.data.collect import collect_demonstrations
     from teamgail.data.dataset import save_demonstrations
 
     _positive(steps=steps, num_envs=num_envs)
     _writable(out, force)
+    if not out.parent.is_dir():  # checked before collecting, not after minutes of it
+        raise TeamGailError(f"the directory {out.parent} does not exist; create it first.")
     overrides = {} if max_steps is None else {"max_steps": max_steps}
-    data = collect_demonstrations(env_id, steps, seed, num_envs=num_envs, progress=True, **overrides)
+    if from_arrays is not None:
+        from teamgail.data.arrays import load_arrays_npz
+
+        if expert is not None or overrides:
+            raise TeamGailError("--from-arrays converts recorded data; drop --expert and --max-steps.")
+        data = load_arrays_npz(from_arrays, env_id)
+    else:
+        from teamgail.envs.registry import is_user_env
+
+        factory = None
+        if expert is None and is_user_env(env_id):
+            raise TeamGailError(
+                f"{env_id} has no built-in expert; pass --expert package.module:name or --from-arrays FILE.npz."
+            )
+        if expert is not None:
+            from teamgail.data.arrays import controller_factory
+            from teamgail.envs.registry import import_object
+
+            factory = controller_factory(import_object(expert, "--expert"), name=expert)
+        data = collect_demonstrations(
+            env_id, steps, seed, controller_factory=factory, num_envs=num_envs, progress=True, **overrides
+        )
     path = save_demonstrations(out, data, force=force)
     lengths = data.episode_lengths
     print(f"wrote {path}: {len(lengths)} episodes, {int(lengths.sum())} steps, mean length {lengths.mean():.3f}")
@@ -105,6 +137,7 @@ def gif(
     from teamgail.experiment.showcase import expert_gif
 
     _positive(fps=fps)
+    _check_seed(seed)
     _writable(out, force)
     n = expert_gif(env_id, out, team=team, seed=seed, fps=fps)
     print(f"wrote {out}: {n} frames")
@@ -135,6 +168,10 @@ def quickstart(out: Path = Path("runs/quickstart"), iterations: int = 150, episo
     from teamgail.experiment.showcase import run_quickstart
 
     _positive(iterations=iterations, episodes=episodes)
+    _check_seed(seed)
+    if out.exists() and not out.is_dir():
+        raise TeamGailError(f"--out {out} is a file; give a directory.")
+    _writable_dir(out)
     report = run_quickstart(out, iterations=iterations, episodes=episodes, seed=seed)
     print(f"report: {report}")
 
@@ -183,6 +220,8 @@ def evaluate(
     from teamgail.experiment.replay import evaluate_run
 
     _positive(episodes=episodes)
+    _check_seed(seed)
+    _run_dir(run_dir)
     stats = evaluate_run(run_dir, episodes, seed, greedy)
     print(f"{run_dir}: {stats.mean:.3f} ± {stats.std:.3f} steps per episode, success {stats.success_rate:.1%}")
 
@@ -208,9 +247,61 @@ def render(
     from teamgail.experiment.replay import render_run
 
     _positive(fps=fps)
+    _check_seed(seed)
+    _run_dir(run_dir)
     _writable(out, force)
     n = render_run(run_dir, out, seed, greedy, fps)
     print(f"wrote {out}: {n} frames")
+
+
+def sweep(
+    spec: Annotated[Path, tyro.conf.Positional],
+    backend: Literal["local", "ray"] = "local",
+    workers: int | None = None,
+    address: str | None = None,
+    results: Path = Path("results"),
+    max_trials: int | None = None,
+    iterations_override: int | None = None,
+    dry_run: bool = False,
+    progress: bool = True,
+) -> None:
+    """Run every trial of an experiment spec (experiments/*.toml): finished runs skipped, interrupted ones resumed.
+
+    Args:
+        spec: A TOML experiment spec (schema in teamgail.experiment.spec, e.g. experiments/fig2.toml).
+        backend: local (a process pool on this machine) or ray (Ray Tune; a cluster via --address or RAY_ADDRESS).
+        workers: Trials at once (local default: one per core; ray default: as the cluster's CPUs allow).
+        address: Ray cluster address (ray backend only; default RAY_ADDRESS, else a local Ray instance).
+        results: Results root; runs go to RESULTS/NAME/VARIANT/GRID-POINT/seedK.
+        max_trials: Run at most this many unfinished trials, then stop.
+        iterations_override: Smoke test: this many iterations per trial, under RESULTS/NAME@itN.
+        dry_run: List the trials and their state without running anything.
+        progress: Show a progress bar.
+    """
+    from teamgail.experiment.sweep import sweep_command
+
+    print(sweep_command(spec, backend, workers, address, results, max_trials, iterations_override, dry_run, progress))
+
+
+def plot(
+    results_dir: Annotated[Path, tyro.conf.Positional],
+    out: Path | None = None,
+    experts: Path | None = None,
+    n_boot: int = 10000,
+) -> None:
+    """Thesis-style figures and a results table from a results directory (e.g. results/fig2).
+
+    Args:
+        results_dir: A directory of run directories (a sweep's results, or results/ itself).
+        out: Output directory (default: RESULTS_DIR).
+        experts: Results of the table2 spec: measured expert levels instead of thesis Table 2.
+        n_boot: Bootstrap resamples for the 95% confidence intervals.
+    """
+    from teamgail.analysis.plots import plot_results
+
+    _positive(n_boot=n_boot)
+    for path in plot_results(results_dir, out or results_dir, experts=experts, n_boot=n_boot):
+        print(f"wrote {path}")
 
 
 COMMANDS = {
@@ -223,6 +314,8 @@ COMMANDS = {
     "inspect": inspect,
     "gif": gif,
     "quickstart": quickstart,
+    "sweep": sweep,
+    "plot": plot,
 }
 
 
@@ -232,23 +325,83 @@ def _positive(**values: int) -> None:
             raise TeamGailError(f"--{name.replace('_', '-')} must be a positive integer, got {value}.")
 
 
+def _check_seed(seed: int) -> None:
+    if not 0 <= seed < SEED_LIMIT:  # numpy refuses negative seeds, torch those of 2**64 and more
+        raise TeamGailError(f"--seed must be an integer in [0, 2**32), got {seed}.")
+
+
 def _writable(out: Path, force: bool) -> None:
     if out.is_dir():
         raise TeamGailError(f"output path {out} is a directory; give a file name.")
     if out.exists() and not force:
         raise TeamGailError(f"{out} already exists; pass --force to overwrite it.")
+    _writable_dir(out.parent)
+
+
+def _writable_dir(path: Path) -> None:
+    """Fail before any long work if files cannot be created under ``path`` (its nearest existing ancestor)."""
+    existing = path
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        raise TeamGailError(f"{existing} is a file, not a directory.")
+    if not os.access(existing, os.W_OK | os.X_OK):  # also False on a read-only mount, even for root
+        raise TeamGailError(f"cannot write to {existing}: permission denied or read-only file system.")
+
+
+def _run_dir(run_dir: Path) -> None:
+    if run_dir.exists() and not run_dir.is_dir():
+        raise TeamGailError(f"run directory {run_dir} is a file, not a directory.")
+
+
+def _parse_error_hook(event: object) -> None:
+    """tyro parse-error hook: raise the problem as one TeamGailError sentence instead of tyro's multi-line box."""
+    from tyro import _errors as e
+
+    def name(arg: object) -> str:
+        return arg.display_name() if arg is not None else "an argument"  # type: ignore[attr-defined]
+
+    if isinstance(event, e.InvalidChoice):
+        msg = f"invalid value {event.value!r} for {name(event.argument)}; expected one of {', '.join(event.choices)}"
+    elif isinstance(event, e.InstantiationFailure):
+        msg = f"invalid value for {name(event.argument)}: {' '.join(str(event.message).split()).rstrip('.')}"
+    elif isinstance(event, e.UnrecognizedArgs):
+        msg = f"unrecognized option(s) {' '.join(event.tokens)}"
+    elif isinstance(event, e.MissingArgs):
+        msg = f"missing required argument(s) {', '.join(a.arg.display_name() for a in event.missing_arguments)}"
+    elif isinstance(event, e.MissingSubcommand):
+        msg = f"expected a command, one of {', '.join(event.subcommand_spec.parser_from_name)}"
+    elif isinstance(event, e.BadValue):
+        msg = f"wrong number of values for {name(event.argument)}"
+    else:  # tyro may add event types: still one line
+        msg = f"invalid command line ({type(event).__name__})"
+    raise TeamGailError(f"{msg}; see `{getattr(event, 'prog', 'teamgail')} --help`.")
+
+
+def _one_line_parse_errors() -> contextlib.AbstractContextManager[None]:
+    """Route tyro's parse errors through ``_parse_error_hook`` (a private tyro ≥ 1.0 hook; a no-op before)."""
+    try:
+        from tyro._errors import on_parse_error
+    except ImportError:
+        return contextlib.nullcontext()
+    return on_parse_error(_parse_error_hook)
 
 
 def main(argv: list[str] | None = None) -> None:
     """Entry point of the console script; exits 2 with one line on any user error."""
     try:
-        tyro.extras.subcommand_cli_from_dict(COMMANDS, prog="teamgail", args=argv, description=__doc__)
+        with _one_line_parse_errors():
+            tyro.extras.subcommand_cli_from_dict(COMMANDS, prog="teamgail", args=argv, description=__doc__)
     except TeamGailError as err:
-        print(f"teamgail: error: {err}", file=sys.stderr)
+        message = " ".join(str(err).split())  # one line, even when it quotes a multi-line library message
+        print(f"teamgail: error: {message}", file=sys.stderr)
         raise SystemExit(2) from None
     except KeyboardInterrupt:
         print("teamgail: interrupted", file=sys.stderr)
         raise SystemExit(130) from None
+    except BrokenPipeError:  # `teamgail envs | head`: the reader left early, which is not an error
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # so the exit-time flush stays quiet
+        raise SystemExit(141) from None
 
 
 if __name__ == "__main__":

@@ -11,7 +11,9 @@ Run directory::
     pretrain.json      bc pretrain: the mean BC loss of each offline epoch
 
 A resumed run restores every generator, the env copies and the optimiser from the checkpoint, so
-its metrics equal an uninterrupted run's (timing columns aside).
+its metrics equal an uninterrupted run's (timing columns aside). A run stops with one TeamGailError
+sentence, its last checkpoint intact, when a write fails (disk full, permissions: ``RunWriteError``)
+or an iteration is numerically unhealthy (``health.NumericalError``); docs/reliability.md.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ import io
 import json
 import math
 import os
+import re
 import time
 from pathlib import Path
 from typing import Any
@@ -32,13 +35,18 @@ from teamgail.algos.trainer import Learner, train_iteration
 from teamgail.atomic import write_text
 from teamgail.data.dataset import Demonstrations, load_demonstrations, save_demonstrations
 from teamgail.errors import TeamGailError
-from teamgail.experiment.build import build_env, build_run
+from teamgail.experiment.build import build_env, build_run, demo_spec
 from teamgail.experiment.checkpoint import load_checkpoint, restore_run, run_state, save_checkpoint
 from teamgail.experiment.config import TrainConfig, load_config, resolve, to_dict
 from teamgail.experiment.evaluate import evaluate_policy
+from teamgail.experiment.health import HealthMonitor, NumericalError
 
 TIMING_PREFIX = "time_"
 EVAL_KEYS = ("eval_mean_steps", "eval_std_steps", "eval_success_rate")
+
+
+class RunWriteError(TeamGailError):
+    """A file of the run directory could not be written (disk full, permissions); the run stopped."""
 
 
 def default_run_dir(cfg: TrainConfig) -> Path:
@@ -55,10 +63,13 @@ def train(
     if (run_dir / "config.json").exists():
         raise TeamGailError(f"run directory {run_dir} already holds a run; resume it with --resume or pick --out.")
     if cfg.demos is not None:  # a bad file fails here, before any run directory is written
-        load_demonstrations(cfg.demos, build_env(cfg, 1, None).spec)
+        load_demonstrations(cfg.demos, demo_spec(cfg))
         cfg = dataclasses.replace(cfg, demos=str(Path(cfg.demos).resolve()))  # resumable from any directory
     _make_dir(run_dir)
-    write_text(run_dir / "config.json", json.dumps(to_dict(cfg), indent=2) + "\n")
+    try:
+        write_text(run_dir / "config.json", json.dumps(to_dict(cfg), indent=2) + "\n")
+    except OSError as err:
+        raise _write_error(run_dir, err) from None
     learner, imitation = setup_run(cfg, run_dir)
     return _run(cfg, run_dir, learner, imitation, progress)
 
@@ -67,7 +78,11 @@ def resume(run_dir: Path, progress: bool = False) -> dict[str, Any]:
     """Continue a killed run from its last checkpoint (or from scratch if it died before the first)."""
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
-        raise TeamGailError(f"run directory {run_dir} does not exist.")
+        what = "is not a directory" if run_dir.exists() else "does not exist"
+        raise TeamGailError(f"run directory {run_dir} {what}.")
+    if not (run_dir / "config.json").exists():  # killed between mkdir and the config write: nothing to resume
+        raise TeamGailError(f"{run_dir} holds no run (no config.json); start it with `teamgail train --out {run_dir}`.")
+    _remove_stale_temporaries(run_dir)
     cfg = resolve(load_config(run_dir / "config.json"))
     checkpoint = run_dir / "checkpoint.pt"
     state = load_checkpoint(checkpoint) if checkpoint.exists() else None
@@ -83,7 +98,7 @@ def demonstrations(cfg: TrainConfig, run_dir: Path) -> Demonstrations | None:
     """
     if not cfg.uses_demos:
         return None
-    spec = build_env(cfg, 1, None).spec
+    spec = demo_spec(cfg)
     if cfg.demos is not None:
         return load_demonstrations(cfg.demos, spec)
     im = cfg.imitation
@@ -115,6 +130,8 @@ def setup_run(cfg: TrainConfig, run_dir: Path, state: dict[str, Any] | None = No
 
 
 def _make_dir(run_dir: Path) -> None:
+    if run_dir.exists() and not run_dir.is_dir():
+        raise TeamGailError(f"run directory {run_dir} is a file; pick another --out.")
     try:
         run_dir.mkdir(parents=True, exist_ok=True)
     except OSError as err:
@@ -123,7 +140,41 @@ def _make_dir(run_dir: Path) -> None:
         raise TeamGailError(f"run directory {run_dir} is not writable.")
 
 
+def _remove_stale_temporaries(run_dir: Path) -> None:
+    """Delete the hidden ``.NAME.*.tmp`` files of atomic writes that a killed process never renamed."""
+    for tmp in run_dir.glob(".*.tmp"):
+        tmp.unlink(missing_ok=True)
+
+
+def _write_error(run_dir: Path, err: OSError) -> RunWriteError:
+    """One sentence for a failed write that says what survived and how to continue."""
+    where = f"to run directory {run_dir}"
+    if err.filename:  # name the file being replaced, not the temporary sibling of an atomic write
+        path = Path(os.fsdecode(err.filename))
+        target = re.fullmatch(r"\.(.+)\.[^.]+\.tmp", path.name)
+        where = f"to {path.with_name(target.group(1)) if target else path}"
+    checkpoint = run_dir / "checkpoint.pt"
+    try:
+        kept = f"its last checkpoint (iteration {int(load_checkpoint(checkpoint)['iteration'])}) is intact"
+    except TeamGailError:
+        kept = "no checkpoint was written yet"
+    return RunWriteError(
+        f"cannot write {where}: {err.strerror or err}; the run stopped and {kept}; free space or fix "
+        f"permissions, then continue with `teamgail train --resume {run_dir}`."
+    )
+
+
 def _run(
+    cfg: TrainConfig, run_dir: Path, learner: Learner, imitation: Imitation | None, progress: bool
+) -> dict[str, Any]:
+    """The iteration loop; a failed write becomes one RunWriteError sentence."""
+    try:
+        return _loop(cfg, run_dir, learner, imitation, progress)
+    except OSError as err:
+        raise _write_error(run_dir, err) from None
+
+
+def _loop(
     cfg: TrainConfig, run_dir: Path, learner: Learner, imitation: Imitation | None, progress: bool
 ) -> dict[str, Any]:
     from torch.utils.tensorboard import SummaryWriter
@@ -136,12 +187,21 @@ def _run(
     bar = tqdm(total=cfg.iterations, initial=start, disable=not progress, desc=f"{cfg.env} {cfg.method}", unit="it")
     t0, last_eval = time.perf_counter(), float("nan")
     hooks = {} if imitation is None else imitation.hooks()
+    health, saved = HealthMonitor(), start
+    modules = {"policy": learner.policy, "critic": learner.critic}
+    if imitation is not None:
+        modules.update(discriminator=imitation.trainer.disc, reverse=imitation.reverse)
     try:
         while learner.iteration < cfg.iterations:
             stats = train_iteration(learner, **hooks)
             if imitation is not None:
                 stats.update(imitation.pop_stats())
             it = learner.iteration
+            problem = health.check(stats, modules)
+            if problem is not None:  # before eval and checkpoint: the file on disk stays the last healthy state
+                metrics.append(stats)  # the faulty row stays visible in metrics.csv; a resume drops it
+                kept = f"its last checkpoint (iteration {saved})" if saved else "no checkpoint (none was written yet)"
+                raise NumericalError(f"iteration {it}: {problem}; the run stopped and keeps {kept}.")
             if it % cfg.eval_every == 0 or it == cfg.iterations:
                 stats.update(evaluate(cfg, learner, it))
                 last_eval = stats["eval_mean_steps"]
@@ -152,6 +212,7 @@ def _run(
             if it % cfg.checkpoint_every == 0 or it == cfg.iterations:
                 writer.flush()
                 save_checkpoint(run_dir / "checkpoint.pt", run_state(learner, imitation))
+                saved = it
             sps = (stats["env_steps"] / it) / max(1e-9, stats["time_iteration"])
             bar.set_postfix(env_steps_s=f"{sps:,.0f}", eval_steps=f"{last_eval:.2f}")
             bar.update(1)
@@ -215,9 +276,12 @@ class MetricsFile:
         """All complete rows (a torn last line from a crash is dropped)."""
         if not path.exists():
             return []
-        with open(path, newline="") as f:
-            reader = csv.DictReader(f)
-            rows = [r for r in reader if None not in r.values() and None not in r]
+        text = Path(path).read_text()
+        # Every row is written with its line end, so text after the last one is a torn write whose last
+        # field may be cut short yet still parse; it is dropped rather than trusted.
+        text = text[: text.rfind("\n") + 1]
+        reader = csv.DictReader(io.StringIO(text, newline=""))
+        rows = [r for r in reader if None not in r.values() and None not in r]
         return [r for r in rows if r.get("iteration") not in (None, "")]
 
     def append(self, stats: dict[str, float]) -> None:
