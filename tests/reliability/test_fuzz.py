@@ -248,3 +248,15 @@ def test_checkpoint_header_of_wrong_type(ckpt: dict[str, Any], tmp_path: Path, h
     path.write_bytes(buf.getvalue())
     with pytest.raises(TeamGailError, match="checkpoint"):
         load_checkpoint(path)
+
+
+@pytest.mark.parametrize("bad", [[], [1, 2], "x", 3])
+def test_optimizer_state_entry_of_wrong_type_is_refused(ckpt: dict[str, Any], bad: Any) -> None:
+    """A parameter's Adam state that is not a dict (once found by the fuzzer as an empty list) is refused."""
+    state = copy.deepcopy(ckpt["state"])
+    opt_state = state["optimizer"]["state"]
+    opt_state[next(iter(opt_state))] = bad
+    try:
+        assert not _restore_or_refuse(ckpt, state)
+    finally:
+        restore_run(ckpt["learner"], ckpt["im"], ckpt["state"])

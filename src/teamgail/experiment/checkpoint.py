@@ -148,6 +148,8 @@ def _check_adam_state(optimizer: torch.optim.Optimizer, where: str) -> None:
     for group in optimizer.param_groups:
         for p in group["params"]:
             state = optimizer.state.get(p, {})
+            if not isinstance(state, dict):  # e.g. a list: Adam would index it by name at the next step
+                raise CheckpointError(f"checkpoint {where} state does not match the parameters of this run's config.")
             if not state:
                 continue  # a parameter without state starts fresh, as Adam does on its first step
             moments = [state.get(k) for k in ("exp_avg", "exp_avg_sq")]
