@@ -1,6 +1,6 @@
 """Bad input on every CLI command and every config field: exit 2, one stderr line naming the problem, nothing written.
 
-Each case runs ``teamgail.cli.main`` in process (30 ms instead of a 2-3 s interpreter start) over a
+Each case (sweep and plot too) runs ``teamgail.cli.main`` in process (30 ms instead of a 2-3 s interpreter start) over a
 workspace of good and damaged files; the workspace is hashed before and after, so a case that
 creates or overwrites anything fails. Training itself is replaced by a tripwire: a bad value
 that reached the training loop is a test failure, not a slow run. Read-only and unreadable paths
@@ -43,6 +43,7 @@ def ws(tmp_path_factory: pytest.TempPathFactory) -> Path:
     (w / "dir").mkdir()
     (w / "file.txt").write_text("keep me\n")
     (w / "bad.json").write_text('{"env": "pp-5x5", "num_envs": ')
+    (w / "bad.toml").write_text("name = [")
     run_mod.train(dataclasses.replace(TINY, iterations=1), run_dir=w / "run")
     ckpt = (w / "run" / "checkpoint.pt").read_bytes()
     damaged = {
@@ -172,6 +173,11 @@ CASES: list[tuple[list[str], list[str]]] = [
     (["render", "{w}/run", "--out", "{w}/dir"], ["directory"]),
     (["render", "{w}/run", "--out", "{w}/file.txt"], ["--force"]),
     (["render", "{w}/run", "--out", "{w}/x.gif", "--fps", "0"], ["--fps"]),
+    (["sweep", "{w}/missing.toml"], ["missing.toml"]),
+    (["sweep", "{w}/dir"], ["dir"]),
+    (["sweep", "{w}/bad.toml"], ["bad.toml", "TOML"]),
+    (["sweep", "{w}/bad.toml", "--backend", "slurm"], ["slurm", "--backend"]),
+    (["plot", "{w}/missing"], ["missing", "does not exist"]),
 ]
 
 
