@@ -1,7 +1,7 @@
 """Benchmark: seconds per PPO iteration (collect + update) of the easy and medium presets, on one thread.
 
 Run: ``.venv/bin/python bench/train_throughput.py [--iterations 5] [--presets easy medium]``.
-Easy: pp-5x5, H 64, concat comm, rollout 4096, B 8. Medium: pcp-10x10 (pp-10x10 until it exists),
+Easy: pp-5x5, H 64, concat comm, rollout 4096, B 8. Medium: pcp-10x10,
 H 256, attention comm, B 32. Environment reward; the first iteration is a warm-up and not timed.
 Targets: easy ≤ 0.35 s, medium ≤ 1.5 s.
 
@@ -26,7 +26,6 @@ import torch
 
 from teamgail.algos import PPOConfig, make_learner, train_iteration
 from teamgail.envs.registry import make_env
-from teamgail.errors import TeamGailError
 from teamgail.nn import CentralCritic, TeamPolicy
 
 TARGETS = {"easy": 0.35, "medium": 1.5}
@@ -35,10 +34,7 @@ TARGETS = {"easy": 0.35, "medium": 1.5}
 def _env(preset: str, num_envs: int, seed: int):
     if preset == "easy":
         return make_env("pp-5x5", num_envs, seed)
-    try:
-        return make_env("pcp-10x10", num_envs, seed)
-    except (ImportError, ModuleNotFoundError, AttributeError, TeamGailError):
-        return make_env("pp-10x10", num_envs, seed)
+    return make_env("pcp-10x10", num_envs, seed)
 
 
 def measure(preset: str, num_envs: int, iterations: int, seed: int = 0) -> dict[str, float]:
