@@ -15,11 +15,15 @@ from typing import Annotated, Literal
 
 import tyro
 
+from teamgail.arguments import check_seed as _check_seed
+from teamgail.arguments import positive as _positive
+from teamgail.arguments import run_dir_path as _run_dir
+from teamgail.arguments import writable as _writable
+from teamgail.arguments import writable_dir as _writable_dir
 from teamgail.errors import TeamGailError
 from teamgail.experiment.config import TrainConfig
 
 EnvId = Annotated[str, tyro.conf.Positional, tyro.conf.arg(metavar="ENV_ID")]
-SEED_LIMIT = 2**32
 
 
 def expert(env_id: EnvId, episodes: int = 2000, seed: int = 0, num_envs: int = 64) -> None:
@@ -317,41 +321,6 @@ COMMANDS = {
     "sweep": sweep,
     "plot": plot,
 }
-
-
-def _positive(**values: int) -> None:
-    for name, value in values.items():
-        if value < 1:
-            raise TeamGailError(f"--{name.replace('_', '-')} must be a positive integer, got {value}.")
-
-
-def _check_seed(seed: int) -> None:
-    if not 0 <= seed < SEED_LIMIT:  # numpy refuses negative seeds, torch those of 2**64 and more
-        raise TeamGailError(f"--seed must be an integer in [0, 2**32), got {seed}.")
-
-
-def _writable(out: Path, force: bool) -> None:
-    if out.is_dir():
-        raise TeamGailError(f"output path {out} is a directory; give a file name.")
-    if out.exists() and not force:
-        raise TeamGailError(f"{out} already exists; pass --force to overwrite it.")
-    _writable_dir(out.parent)
-
-
-def _writable_dir(path: Path) -> None:
-    """Fail before any long work if files cannot be created under ``path`` (its nearest existing ancestor)."""
-    existing = path
-    while not existing.exists() and existing != existing.parent:
-        existing = existing.parent
-    if not existing.is_dir():
-        raise TeamGailError(f"{existing} is a file, not a directory.")
-    if not os.access(existing, os.W_OK | os.X_OK):  # also False on a read-only mount, even for root
-        raise TeamGailError(f"cannot write to {existing}: permission denied or read-only file system.")
-
-
-def _run_dir(run_dir: Path) -> None:
-    if run_dir.exists() and not run_dir.is_dir():
-        raise TeamGailError(f"run directory {run_dir} is a file, not a directory.")
 
 
 def _parse_error_hook(event: object) -> None:
