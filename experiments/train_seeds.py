@@ -27,7 +27,7 @@ def main() -> None:
     parser.add_argument("--seeds", nargs="*", type=int, default=[0, 1, 2])
     parser.add_argument("--env-steps", type=int, default=2_000_000)
     parser.add_argument("--env", default="pp-5x5")
-    parser.add_argument("--method", default="rl", choices=["rl", "ours", "nocomm-lfd", "control"])
+    parser.add_argument("--method", default="rl", choices=["rl", "ours", "comm-lfd", "nocomm-lfd", "control"])
     parser.add_argument("--out", type=Path, default=Path("results"))
     args = parser.parse_args()
     cfg = TrainConfig(env=args.env, method=args.method, iterations=math.ceil(args.env_steps / 4096), eval_every=10)

@@ -265,6 +265,7 @@ def sweep(
     address: str | None = None,
     results: Path = Path("results"),
     max_trials: int | None = None,
+    only: tuple[str, ...] = (),
     iterations_override: int | None = None,
     dry_run: bool = False,
     progress: bool = True,
@@ -278,13 +279,18 @@ def sweep(
         address: Ray cluster address (ray backend only; default RAY_ADDRESS, else a local Ray instance).
         results: Results root; runs go to RESULTS/NAME/VARIANT/GRID-POINT/seedK.
         max_trials: Run at most this many unfinished trials, then stop.
+        only: Run only trials matching KEY=VALUE (variant, seed or a grid key; repeat values of a key to OR them).
         iterations_override: Smoke test: this many iterations per trial, under RESULTS/NAME@itN.
         dry_run: List the trials and their state without running anything.
         progress: Show a progress bar.
     """
     from teamgail.experiment.sweep import sweep_command
 
-    print(sweep_command(spec, backend, workers, address, results, max_trials, iterations_override, dry_run, progress))
+    print(
+        sweep_command(
+            spec, backend, workers, address, results, max_trials, iterations_override, dry_run, progress, only
+        )
+    )
 
 
 def plot(

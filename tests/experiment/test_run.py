@@ -112,3 +112,11 @@ def test_discrete_channel_run_and_replay(tmp_path: Path) -> None:
     assert stats.episodes == 5
     n = render_run(tmp_path / "d", tmp_path / "ep.gif", seed=0)
     assert n >= 2 and (tmp_path / "ep.gif").stat().st_size > 0
+
+
+def test_default_run_dir_has_no_colon_for_user_env_ids() -> None:
+    from teamgail.experiment.run import default_run_dir
+
+    cfg = TrainConfig(env="my_pkg.envs:make_team", method="rl", seed=3)
+    assert default_run_dir(cfg) == Path("runs") / "my_pkg.envs_make_team-rl-seed3"
+    assert default_run_dir(TrainConfig(env="pp-5x5", seed=1)) == Path("runs") / "pp-5x5-rl-seed1"

@@ -11,7 +11,7 @@ import pytest
 from teamgail.errors import TeamGailError
 from teamgail.experiment import run as run_mod
 from teamgail.experiment.config import TrainConfig
-from teamgail.experiment.spec import load_spec
+from teamgail.experiment.spec import load_spec, select
 from teamgail.experiment.sweep import run_sweep
 
 EXPERIMENTS = Path(__file__).resolve().parents[2] / "experiments"
@@ -205,3 +205,25 @@ def test_ray_backend_runs_the_same_trials(tmp_path: Path) -> None:
     assert report["counts"] == {"finished": 4}, report
     assert all((t.run_dir / "summary.json").is_file() for t in spec.trials)
     assert run_sweep(spec, backend="ray", workers=2, progress=False)["counts"] == {"skipped": 4}
+
+
+def test_only_selects_trials_and_refuses_unknown_keys_and_values(tmp_path: Path) -> None:
+    spec = load_spec(EXPERIMENTS / "fig2.toml", results=tmp_path / "res")
+    ours_pp = select(spec, ["variant=ours", "env=pp-5x5", "env=fc-5x5", "seed=1"])
+    assert ours_pp == {"ours env=pp-5x5 seed1", "ours env=fc-5x5 seed1"}
+    assert select(spec, []) == {t.label for t in spec.trials}
+    for bad, needle in [
+        ("variant=rll", "variant is one of"),
+        ("colour=red", "known: variant, seed, env"),
+        ("env", "KEY=VALUE"),
+    ]:
+        with pytest.raises(TeamGailError, match=needle):
+            select(spec, [bad])
+
+
+def test_only_runs_the_selection_and_leaves_the_rest_pending(tmp_path: Path) -> None:
+    spec = load_spec(_two_by_two(tmp_path), results=tmp_path / "res", iterations_override=1)
+    report = run_sweep(spec, workers=1, progress=False, only=["seed=1", "imitation.discriminator=local"])
+    assert report["counts"] == {"finished": 1, "pending": 3}
+    done = [r["trial"] for r in report["results"] if r["status"] == "finished"]
+    assert done == ["ours imitation.discriminator=local seed1"]

@@ -50,8 +50,12 @@ class RunWriteError(TeamGailError):
 
 
 def default_run_dir(cfg: TrainConfig) -> Path:
-    """runs/{env}-{method}-seed{seed}."""
-    return Path("runs") / f"{cfg.env}-{cfg.method}-seed{cfg.seed}"
+    """runs/{env}-{method}-seed{seed}; a user env id ``pkg.mod:factory`` becomes ``pkg.mod_factory``.
+
+    ':' is not allowed in Windows paths and splits PATH-like lists (TensorBoard's --logdir_spec).
+    """
+    env = cfg.env.replace(":", "_").replace("/", "_")
+    return Path("runs") / f"{env}-{cfg.method}-seed{cfg.seed}"
 
 
 def train(

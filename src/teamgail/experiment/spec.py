@@ -161,6 +161,37 @@ def load_spec(path: Path, results: Path = Path("results"), iterations_override: 
     return SweepSpec(name, kind, str(data.get("description", "")), root, tuple(trials))
 
 
+def select(spec: SweepSpec, only: list[str] | tuple[str, ...]) -> set[str]:
+    """Labels of the trials matching every ``KEY=VALUE`` of ``only`` (values of one key are OR-ed).
+
+    KEY is ``variant``, ``seed`` or a grid key (``--only variant=ours --only env=pp-5x5 --only
+    env=fc-5x5``); a key or value the spec does not have is a TeamGailError, so a typo never
+    silently selects nothing.
+    """
+    wanted: dict[str, set[str]] = {}
+    for item in only:
+        key, sep, value = item.partition("=")
+        if not sep or not key or not value:
+            raise TeamGailError(f"--only takes KEY=VALUE (e.g. variant=ours, seed=0, env=pp-5x5), got {item!r}.")
+        wanted.setdefault(key.strip(), set()).add(value.strip())
+    offered: dict[str, set[str]] = {"variant": set(), "seed": set()}
+    for t in spec.trials:
+        for key, value in _keys(t).items():
+            offered.setdefault(key, set()).add(value)
+    for key, values in wanted.items():
+        if key not in offered:
+            raise TeamGailError(f"--only key {key!r} is not in {spec.name}; known: {', '.join(offered)}.")
+        missing = sorted(values - offered[key])
+        if missing:
+            known = ", ".join(sorted(offered[key]))
+            raise TeamGailError(f"--only {key}={missing[0]} matches no trial of {spec.name}; {key} is one of {known}.")
+    return {t.label for t in spec.trials if all(_keys(t)[k] in v for k, v in wanted.items())}
+
+
+def _keys(trial: Trial) -> dict[str, str]:
+    return {"variant": trial.variant, "seed": str(trial.seed), **{k: _fmt(v) for k, v in trial.point}}
+
+
 def _config(kind: Kind, flat: dict[str, Any], where: str) -> TrainConfig | ExpertTrialConfig:
     """Nested overrides -> a validated config (TrainConfig: ``resolve`` checks every value)."""
     if kind == "expert":
@@ -252,4 +283,6 @@ def _safe(text: Any, where: str) -> str:
 
 
 def _dirname(point: tuple[tuple[str, Any], ...]) -> str:
-    return ",".join(f"{k}={_fmt(v)}" for k, v in point) or "default"
+    # A user env id ``pkg.mod:factory`` as a grid value: no ':' or '/' in directory names.
+    text = ",".join(f"{k}={_fmt(v)}" for k, v in point) or "default"
+    return text.replace(":", "_").replace("/", "_")

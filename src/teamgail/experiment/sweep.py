@@ -20,7 +20,7 @@ from typing import Any, Literal
 from teamgail.atomic import write_text
 from teamgail.errors import TeamGailError
 from teamgail.experiment.config import TrainConfig, load_config, resolve, to_dict
-from teamgail.experiment.spec import ExpertTrialConfig, SweepSpec, Trial, load_spec
+from teamgail.experiment.spec import ExpertTrialConfig, SweepSpec, Trial, load_spec, select
 
 __all__ = ["ResultFn", "load_spec", "run_local", "run_sweep", "run_trial", "sweep_command"]
 
@@ -119,18 +119,23 @@ def run_sweep(
     address: str | None = None,
     max_trials: int | None = None,
     progress: bool = True,
+    only: Sequence[str] = (),
 ) -> dict[str, Any]:
-    """Run every unfinished trial (at most ``max_trials``) on ``backend``; writes and returns ``sweep.json``."""
+    """Run every unfinished trial (those matching ``only``, at most ``max_trials``) on ``backend``.
+
+    Writes and returns ``sweep.json``; the trials left out stay ``pending`` there.
+    """
     if workers is not None and workers < 1:
         raise TeamGailError(f"--workers must be a positive integer, got {workers}.")
     if max_trials is not None and max_trials < 0:
         raise TeamGailError(f"--max-trials must be ≥ 0, got {max_trials}.")
+    chosen = select(spec, tuple(only))
     results: dict[str, dict[str, Any]] = {}
     todo: list[Trial] = []
     for t in spec.trials:
         if t.status() == "done":
             results[t.label] = run_trial(t)  # cheap: checks the saved config, reads the summary
-        elif max_trials is None or len(todo) < max_trials:
+        elif t.label in chosen and (max_trials is None or len(todo) < max_trials):
             todo.append(t)
         else:
             results[t.label] = {"trial": t.label, "run_dir": str(t.run_dir), "status": "pending", "error": ""}
@@ -210,15 +215,17 @@ def sweep_command(
     iterations_override: int | None,
     dry_run: bool,
     progress: bool,
+    only: Sequence[str] = (),
 ) -> str:
     """``teamgail sweep``: load the spec, list it (dry run) or run it; the text to print."""
     spec = load_spec(path, results=results, iterations_override=iterations_override)
     if dry_run:
-        rows = [f"{t.status():11s} {t.label}  ->  {t.run_dir}" for t in spec.trials]
-        return "\n".join([*rows, f"{len(spec.trials)} trials of {spec.name}"])
+        chosen = select(spec, tuple(only))
+        rows = [f"{t.status():11s} {t.label}  ->  {t.run_dir}" for t in spec.trials if t.label in chosen]
+        return "\n".join([*rows, f"{len(rows)} of {len(spec.trials)} trials of {spec.name}"])
     if address is not None and backend != "ray":
         raise TeamGailError("--address is for the ray backend; add --backend ray.")
-    report = run_sweep(spec, backend, workers, address, max_trials, progress)
+    report = run_sweep(spec, backend, workers, address, max_trials, progress, only)
     failed = [
         f"failed: {r['trial']}: {r['error']} (see {r['run_dir']}/error.txt)"
         for r in report["results"]
