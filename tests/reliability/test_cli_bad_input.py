@@ -86,6 +86,7 @@ def tripwire(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(expert_eval, "evaluate_expert", expert_reached)
 
 
+FIG2 = str(Path(__file__).resolve().parents[2] / "experiments" / "fig2.toml")
 TRAIN = ["train", "--env", "pp-5x5", "--iterations", "1", "--num-envs", "16", "--ppo.rollout-steps", "256"]
 TRAIN += ["--no-progress", "--out", "{w}/newrun"]
 
@@ -177,6 +178,9 @@ CASES: list[tuple[list[str], list[str]]] = [
     (["sweep", "{w}/dir"], ["dir"]),
     (["sweep", "{w}/bad.toml"], ["bad.toml", "TOML"]),
     (["sweep", "{w}/bad.toml", "--backend", "slurm"], ["slurm", "--backend"]),
+    (["sweep", FIG2, "--results", "{w}/res", "--only", "variant=nope"], ["variant=nope", "one of"]),
+    (["sweep", FIG2, "--results", "{w}/res", "--only", "colour=red"], ["colour", "known"]),
+    (["sweep", FIG2, "--results", "{w}/res", "--only", "seed"], ["KEY=VALUE"]),
     (["plot", "{w}/missing"], ["missing", "does not exist"]),
 ]
 
