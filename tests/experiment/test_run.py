@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import shutil
 from pathlib import Path
 
 import pytest
@@ -120,3 +122,34 @@ def test_default_run_dir_has_no_colon_for_user_env_ids() -> None:
     cfg = TrainConfig(env="my_pkg.envs:make_team", method="rl", seed=3)
     assert default_run_dir(cfg) == Path("runs") / "my_pkg.envs_make_team-rl-seed3"
     assert default_run_dir(TrainConfig(env="pp-5x5", seed=1)) == Path("runs") / "pp-5x5-rl-seed1"
+
+
+def test_a_run_on_a_user_env_resumes_with_fresh_episodes(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A foreign simulator cannot be checkpointed: resume restarts its episodes but keeps everything else."""
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[2]))
+    cfg = dataclasses.replace(TINY, env="examples.speaker_listener:make_env", num_envs=4)
+    real = run_mod.train_iteration
+    calls = {"n": 0}
+
+    def dying(learner, *a, **kw):  # type: ignore[no-untyped-def]
+        calls["n"] += 1
+        if calls["n"] == 4:  # after the checkpoint at iteration 2 and one more metrics row
+            raise KeyboardInterrupt("killed")
+        return real(learner, *a, **kw)
+
+    monkeypatch.setattr(run_mod, "train_iteration", dying)
+    with pytest.raises(KeyboardInterrupt):
+        run_mod.train(cfg, run_dir=tmp_path / "crash")
+    monkeypatch.setattr(run_mod, "train_iteration", real)
+    shutil.copytree(tmp_path / "crash", tmp_path / "copy")
+    summary = run_mod.resume(tmp_path / "crash")
+    assert "restarts the episodes" in capsys.readouterr().err
+    rows = run_mod.MetricsFile.read(tmp_path / "crash" / "metrics.csv")
+    assert [int(float(r["iteration"])) for r in rows] == [1, 2, 3, 4]
+    assert summary["iterations"] == 4 and summary["env_steps"] == 4 * 256
+    # Repeatable: the fresh episodes are seeded from the checkpoint, so resuming the same crash agrees.
+    again = run_mod.resume(tmp_path / "copy")
+    assert _values(run_mod.MetricsFile.read(tmp_path / "copy" / "metrics.csv")) == _values(rows)
+    assert again["final_eval_mean_steps"] == summary["final_eval_mean_steps"]

@@ -64,6 +64,8 @@ class BatchedEnv(ABC):
     """E copies of one environment, stepped together; finished copies reset automatically."""
 
     spec: TeamSpec
+    restorable: bool = True
+    """``set_state`` can write a saved state back, so a resumed run continues bit-identically."""
 
     def __init__(self, num_envs: int, seed: int | None = None) -> None:
         if int(num_envs) < 1:

@@ -39,6 +39,8 @@ class ExternalEnv(BatchedEnv):
     (workers are also shut down when the env is garbage-collected or the interpreter exits).
     """
 
+    restorable = False  # the simulator's state is not ours to save: a resumed run restarts the episodes
+
     def __init__(
         self,
         factory: Factory,
@@ -136,10 +138,10 @@ class ExternalEnv(BatchedEnv):
         return self._copies.render(e)
 
     def set_state(self, state: dict[str, np.ndarray]) -> None:
-        """Not possible: a foreign simulator's state cannot be written back (so runs on it cannot resume)."""
+        """Not possible: a foreign simulator's state cannot be written back (a resumed run restarts the episodes)."""
         raise TeamGailError(
-            f"{self.spec.env_id} is an external PettingZoo env whose simulator state teamgail cannot restore, so "
-            "set_state (and resuming a run from its checkpoint) is not supported; start a new run instead."
+            f"{self.spec.env_id} is an external PettingZoo env whose simulator state teamgail cannot restore; "
+            "reset() it instead (a resumed run restarts its episodes)."
         )
 
     def close(self) -> None:

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from teamgail.algos.imitation import Imitation
-from teamgail.algos.rollout import RolloutCarry
+from teamgail.algos.rollout import RolloutCarry, start_carry
 from teamgail.algos.trainer import Learner
 from teamgail.atomic import atomic_path
 from teamgail.errors import TeamGailError
@@ -64,12 +64,15 @@ def restore_learner(learner: Learner, state: dict[str, Any]) -> None:
         _load_adam(learner.optimizer, state["optimizer"], "optimizer")
         learner.normalizer.load_state_dict(state["normalizer"])
         learner.generator.set_state(state["generator"])
-        learner.env.set_state({k: v.numpy().copy() for k, v in state["env_state"].items()})
         # In place, so wrappers sharing this generator object stay in sync.
         learner.env.rng.bit_generator.state = json.loads(state["env_rng"])
-        learner.carry = RolloutCarry(
-            {k: v.numpy().copy() for k, v in state["carry_obs"].items()}, state["carry_h"], state["carry_starts"]
-        )
+        if learner.env.restorable:
+            learner.env.set_state({k: v.numpy().copy() for k, v in state["env_state"].items()})
+            learner.carry = RolloutCarry(
+                {k: v.numpy().copy() for k, v in state["carry_obs"].items()}, state["carry_h"], state["carry_starts"]
+            )
+        else:  # a user's simulator: fresh episodes, seeded from the saved env generator (repeatable resumes)
+            learner.carry = start_carry(learner.env, learner.policy, int(learner.env.rng.integers(2**31)))
         learner.iteration = int(state["iteration"])
         learner.env_steps = int(state["env_steps"])
     except (KeyError, RuntimeError, ValueError, TypeError, AttributeError, IndexError, OverflowError) as err:

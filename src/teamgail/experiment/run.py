@@ -25,6 +25,7 @@ import json
 import math
 import os
 import re
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -91,6 +92,12 @@ def resume(run_dir: Path, progress: bool = False) -> dict[str, Any]:
     checkpoint = run_dir / "checkpoint.pt"
     state = load_checkpoint(checkpoint) if checkpoint.exists() else None
     learner, imitation = setup_run(cfg, run_dir, state)
+    if state is not None and not learner.env.restorable:
+        print(
+            f"note: {cfg.env} cannot save its simulator state, so the resumed run restarts the episodes that were "
+            "in progress (networks, optimisers and counters continue; metrics differ from an uninterrupted run).",
+            file=sys.stderr,
+        )
     return _run(cfg, run_dir, learner, imitation, progress)
 
 
