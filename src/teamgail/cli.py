@@ -279,7 +279,7 @@ def sweep(
         address: Ray cluster address (ray backend only; default RAY_ADDRESS, else a local Ray instance).
         results: Results root; runs go to RESULTS/NAME/VARIANT/GRID-POINT/seedK.
         max_trials: Run at most this many unfinished trials, then stop.
-        only: Run only trials matching KEY=VALUE (variant, seed or a grid key; repeat values of a key to OR them).
+        only: Trials matching every KEY=VALUE (variant, seed, a grid key; a key's values OR-ed): variant=ours seed=0
         iterations_override: Smoke test: this many iterations per trial, under RESULTS/NAME@itN.
         dry_run: List the trials and their state without running anything.
         progress: Show a progress bar.

@@ -94,7 +94,16 @@ def test_bad_specs_fail_with_one_clear_error(tmp_path: Path, body: str, needle: 
 
 @pytest.mark.parametrize(
     ("name", "trials"),
-    [("fig2", 36), ("fig3", 72), ("fig4", 45), ("fig5", 30), ("fig6", 54), ("table2", 9), ("grid", 864)],
+    [
+        ("fig2", 36),
+        ("fig3", 72),
+        ("fig4", 45),
+        ("fig5", 30),
+        ("fig6", 54),
+        ("table2", 9),
+        ("grid", 864),
+        ("disc_lr", 9),
+    ],
 )
 def test_checked_in_specs_validate(tmp_path: Path, name: str, trials: int) -> None:
     spec = load_spec(EXPERIMENTS / f"{name}.toml", results=tmp_path)
