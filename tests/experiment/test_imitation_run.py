@@ -6,6 +6,7 @@ import dataclasses
 import json
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -82,21 +83,11 @@ def test_impossible_imitation_configs(cfg: TrainConfig, needle: str) -> None:
         resolve(cfg)
 
 
-def test_resume_after_crash_equals_uninterrupted_for_ours(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_resume_after_crash_equals_uninterrupted_for_ours(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, crash: Callable[..., None]
+) -> None:
     full = run_mod.train(OURS, run_dir=tmp_path / "full")
-    real = run_mod.train_iteration
-    calls = {"n": 0}
-
-    def dying(learner, *a, **kw):  # type: ignore[no-untyped-def]
-        calls["n"] += 1
-        if calls["n"] == 4:  # after the checkpoint at iteration 2 and one more metrics row
-            raise KeyboardInterrupt("killed")
-        return real(learner, *a, **kw)
-
-    monkeypatch.setattr(run_mod, "train_iteration", dying)
-    with pytest.raises(KeyboardInterrupt):
-        run_mod.train(OURS, run_dir=tmp_path / "crash")
-    monkeypatch.setattr(run_mod, "train_iteration", real)
+    crash(OURS, tmp_path / "crash")
 
     def no_collect(*a, **kw):  # type: ignore[no-untyped-def]
         raise AssertionError("a resumed run must reuse its cached demonstrations")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import shutil
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -49,21 +50,9 @@ def test_run_directory_contents(tmp_path: Path) -> None:
         run_mod.train(TINY, run_dir=d)
 
 
-def test_resume_after_crash_equals_uninterrupted(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_resume_after_crash_equals_uninterrupted(tmp_path: Path, crash: Callable[..., None]) -> None:
     full = run_mod.train(TINY, run_dir=tmp_path / "full")
-    real = run_mod.train_iteration
-    calls = {"n": 0}
-
-    def dying(learner, *a, **kw):  # type: ignore[no-untyped-def]
-        calls["n"] += 1
-        if calls["n"] == 4:  # after the checkpoint at iteration 2 and one more metrics row
-            raise KeyboardInterrupt("killed")
-        return real(learner, *a, **kw)
-
-    monkeypatch.setattr(run_mod, "train_iteration", dying)
-    with pytest.raises(KeyboardInterrupt):
-        run_mod.train(TINY, run_dir=tmp_path / "crash")
-    monkeypatch.setattr(run_mod, "train_iteration", real)
+    crash(TINY, tmp_path / "crash")
     assert len(run_mod.MetricsFile.read(tmp_path / "crash" / "metrics.csv")) == 3
     resumed = run_mod.resume(tmp_path / "crash")
     a = _values(run_mod.MetricsFile.read(tmp_path / "full" / "metrics.csv"))
@@ -125,24 +114,12 @@ def test_default_run_dir_has_no_colon_for_user_env_ids() -> None:
 
 
 def test_a_run_on_a_user_env_resumes_with_fresh_episodes(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str], crash: Callable[..., None]
 ) -> None:
     """A foreign simulator cannot be checkpointed: resume restarts its episodes but keeps everything else."""
     monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[2]))
     cfg = dataclasses.replace(TINY, env="examples.speaker_listener:make_env", num_envs=4)
-    real = run_mod.train_iteration
-    calls = {"n": 0}
-
-    def dying(learner, *a, **kw):  # type: ignore[no-untyped-def]
-        calls["n"] += 1
-        if calls["n"] == 4:  # after the checkpoint at iteration 2 and one more metrics row
-            raise KeyboardInterrupt("killed")
-        return real(learner, *a, **kw)
-
-    monkeypatch.setattr(run_mod, "train_iteration", dying)
-    with pytest.raises(KeyboardInterrupt):
-        run_mod.train(cfg, run_dir=tmp_path / "crash")
-    monkeypatch.setattr(run_mod, "train_iteration", real)
+    crash(cfg, tmp_path / "crash")
     shutil.copytree(tmp_path / "crash", tmp_path / "copy")
     summary = run_mod.resume(tmp_path / "crash")
     assert "restarts the episodes" in capsys.readouterr().err
