@@ -9,6 +9,7 @@ sys.path, as the tutorial tells users to do for their own module.
 
 from __future__ import annotations
 
+import json
 import re
 import shlex
 import sys
@@ -20,7 +21,11 @@ import pytest
 import torch
 
 from teamgail import cli
-from teamgail.data.dataset import load_demonstrations
+from teamgail.algos.ppo import PPOConfig
+from teamgail.data.collect import collect_demonstrations
+from teamgail.data.dataset import load_demonstrations, save_demonstrations
+from teamgail.experiment.config import TrainConfig
+from teamgail.experiment.run import train
 
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "custom_env.md"
@@ -181,3 +186,29 @@ def test_a_user_env_object_in_a_module_carries_its_options(tmp_path: Path, monke
     assert check_env_id("my_team_env:harder").difficulty == "hard"
     assert make_env("my_team_env:harder").spec.max_steps == 9 and make_env("my_team_env:make").spec.max_steps == 30
     assert resolve(TrainConfig(env="my_team_env:harder", method="ours")).model.comm == "attention"
+
+
+@pytest.mark.parametrize("method", ["comm-lfd", "rl"])
+def test_discrete_channel_baselines_train_on_a_user_env(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, method: str):
+    """comm-lfd (K-means messages in the demos) and rl --comm-channel discrete run on a user PettingZoo env."""
+    monkeypatch.syspath_prepend(str(ROOT))
+    from examples.speaker_listener import SpeakerListenerExpert
+
+    env = "examples.speaker_listener:make_env"
+    demos = collect_demonstrations(env, 400, 0, controller_factory=SpeakerListenerExpert)
+    save_demonstrations(tmp_path / "demos.h5", demos)
+    cfg = TrainConfig(
+        env=env,
+        method=method,  # type: ignore[arg-type]
+        comm_channel="discrete",
+        iterations=2,
+        num_envs=4,
+        eval_every=1,
+        eval_episodes=5,
+        demos=str(tmp_path / "demos.h5") if method == "comm-lfd" else None,
+        ppo=PPOConfig(rollout_steps=128, epochs=1),
+    )
+    summary = train(cfg, run_dir=tmp_path / "run")
+    assert summary["iterations"] == 2 and summary["final_eval_mean_steps"] > 0
+    saved = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert saved["comm_channel"] == "discrete"

@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from teamgail.envs.comm import VOCAB, DiscreteComm, split_actions
+from teamgail.envs.comm import VOCAB, DiscreteComm, StepDiscreteComm, split_actions, with_discrete_comm
 from teamgail.envs.registry import make_env
+from teamgail.errors import TeamGailError
 
 
 @pytest.mark.parametrize("env_id", ["pp-5x5", "pcp-5x5", "fc-5x5"])
@@ -56,3 +57,39 @@ def test_env_part_matches_the_inner_env() -> None:
         # Copies that just reset hear nothing.
         assert not r2.obs["predator"][r2.done_idx][..., -2 * VOCAB :].any()
         o_plain, o_wrapped = r1.obs, r2.obs
+
+
+class _PublicOnly:
+    """A built-in env seen only through reset/step (what a user env offers): not restorable, no array hooks."""
+
+    restorable = False
+
+    def __init__(self, env) -> None:  # type: ignore[no-untyped-def]
+        self.env = env
+
+    def __getattr__(self, name: str):  # type: ignore[no-untyped-def]
+        return getattr(self.env, name)
+
+
+@pytest.mark.parametrize("env_id", ["pcp-5x5", "fc-5x5"])
+def test_step_wrapper_equals_the_array_state_wrapper(env_id: str) -> None:
+    """StepDiscreteComm (user envs) gives exactly DiscreteComm's observations, rewards and episode ends."""
+    a = DiscreteComm(make_env(env_id, num_envs=6, seed=0))
+    b = with_discrete_comm(_PublicOnly(make_env(env_id, num_envs=6, seed=0)))  # type: ignore[arg-type]
+    assert isinstance(b, StepDiscreteComm) and b.spec == a.spec
+    obs_a, obs_b = a.reset(5), b.reset(5)
+    rng = np.random.default_rng(0)
+    ends = 0
+    for _ in range(200):
+        for k in obs_a:
+            np.testing.assert_array_equal(obs_a[k], obs_b[k])
+        actions = rng.integers(0, a.spec.n_actions, size=(6, a.spec.n_agents))
+        ra, rb = a.step(actions), b.step(actions)
+        for field in ("reward", "terminated", "truncated", "done_idx", "episode_length", "success"):
+            np.testing.assert_array_equal(getattr(ra, field), getattr(rb, field))
+        for k in ra.final_obs:
+            np.testing.assert_array_equal(ra.final_obs[k], rb.final_obs[k])
+        obs_a, obs_b, ends = ra.obs, rb.obs, ends + ra.done_idx.size
+    assert ends > 5  # episode ends (final obs hearing the last symbols, fresh ones silent) were compared
+    with pytest.raises(TeamGailError, match="out of range"):
+        b.step(np.full((6, a.spec.n_agents), 10**6))

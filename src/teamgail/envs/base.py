@@ -110,20 +110,7 @@ class BatchedEnv(ABC):
 
     def step(self, actions: np.ndarray) -> StepResult:
         """Step every copy with joint actions [E, N] (canonical agent order); auto-reset finished copies."""
-        if not self.state:
-            raise TeamGailError("step() was called before reset(); call reset(seed) first.")
-        actions = np.asarray(actions)
-        expected = (self.num_envs, self.spec.n_agents)
-        if actions.shape != expected:
-            raise TeamGailError(f"actions must have shape {expected}, got {actions.shape}.")
-        if actions.dtype.kind not in "iu":
-            raise TeamGailError(f"actions must be integers, got dtype {actions.dtype}.")
-        # One comparison catches both ends: negatives wrap to huge unsigned values.
-        if (actions.astype(np.uint64, copy=False) >= self._n_actions_u).any():
-            raise TeamGailError(
-                f"actions out of range: each agent's action must lie in [0, n_actions) with "
-                f"n_actions {self.spec.n_actions.tolist()}."
-            )
+        actions = self._checked(actions)
         self.state["t"] += 1
         reward, terminated = self._transition(actions)
         truncated = (self.state["t"] >= self.spec.max_steps) & ~terminated
@@ -142,6 +129,24 @@ class BatchedEnv(ABC):
             for k, v in self._observe(done_idx).items():
                 obs[k][done_idx] = v
         return StepResult(obs, reward, terminated, truncated, done_idx, final_obs, episode_length, success)
+
+    def _checked(self, actions: np.ndarray) -> np.ndarray:
+        """``actions`` as an integer array [E, N] within every agent's range (after a reset), else TeamGailError."""
+        if not self.state:
+            raise TeamGailError("step() was called before reset(); call reset(seed) first.")
+        actions = np.asarray(actions)
+        expected = (self.num_envs, self.spec.n_agents)
+        if actions.shape != expected:
+            raise TeamGailError(f"actions must have shape {expected}, got {actions.shape}.")
+        if actions.dtype.kind not in "iu":
+            raise TeamGailError(f"actions must be integers, got dtype {actions.dtype}.")
+        # One comparison catches both ends: negatives wrap to huge unsigned values.
+        if (actions.astype(np.uint64, copy=False) >= self._n_actions_u).any():
+            raise TeamGailError(
+                f"actions out of range: each agent's action must lie in [0, n_actions) with "
+                f"n_actions {self.spec.n_actions.tolist()}."
+            )
+        return actions
 
     def get_state(self, idx: int | np.ndarray | slice = slice(None)) -> dict[str, np.ndarray]:
         """Copy of the state of the copies ``idx`` (leading axis kept)."""

@@ -73,8 +73,8 @@ class ExternalEnv(BatchedEnv):
             self._copies = Workers(factory, self.team, self.num_envs, workers, start_method)
         self.state = {}
 
-    # The BatchedEnv hooks assume a state of arrays that teamgail writes; a foreign simulator has none. Only
-    # wrappers built on the hooks call them (the Discrete(26) comm channel of comm-lfd / --comm-channel discrete).
+    # The BatchedEnv hooks assume a state of arrays that teamgail writes; a foreign simulator has none
+    # (the discrete comm channel wraps this env through reset/step instead: envs/comm.py StepDiscreteComm).
     def _init_state(self, n: int) -> dict[str, np.ndarray]:
         raise self._no_hooks()
 
@@ -86,9 +86,8 @@ class ExternalEnv(BatchedEnv):
 
     def _no_hooks(self) -> TeamGailError:
         return TeamGailError(
-            f"{self.spec.env_id} is an external PettingZoo env, which the discrete comm channel (method comm-lfd, "
-            "--comm-channel discrete) does not support yet; use method ours, nocomm-lfd or rl with the "
-            "differentiable channel."
+            f"{self.spec.env_id} is an external PettingZoo env without teamgail's array state; use its reset() "
+            "and step() (wrappers: teamgail.envs.comm.with_discrete_comm)."
         )
 
     def flatten(self, agent: str, obs: Any) -> np.ndarray:
@@ -109,16 +108,7 @@ class ExternalEnv(BatchedEnv):
 
     def step(self, actions: np.ndarray) -> StepResult:
         """Step every copy with joint actions [E, N] (canonical order); finished copies are reset."""
-        if not self.state:
-            raise TeamGailError("step() was called before reset(); call reset(seed) first.")
-        actions = np.asarray(actions)
-        if actions.shape != (self.num_envs, self.spec.n_agents) or actions.dtype.kind not in "iu":
-            raise TeamGailError(
-                f"actions must be integers of shape {(self.num_envs, self.spec.n_agents)}, got {actions.dtype} "
-                f"{actions.shape}."
-            )
-        if ((actions < 0) | (actions >= self.spec.n_actions[None, :])).any():
-            raise TeamGailError(f"actions out of range: n_actions per agent are {self.spec.n_actions.tolist()}.")
+        actions = self._checked(actions)
         out = self._copies.step(actions, self.keep_final_frames)
         self.state = {"t": out.t}
         done = np.flatnonzero(out.terminated | out.truncated)

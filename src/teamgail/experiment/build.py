@@ -13,7 +13,7 @@ from teamgail.data.dataset import Demonstrations
 from teamgail.data.samplers import demo_sampler, segment_sampler
 from teamgail.discriminators import DiscriminatorTrainer, make_discriminator, make_reward_fn
 from teamgail.envs.base import BatchedEnv
-from teamgail.envs.comm import DiscreteComm
+from teamgail.envs.comm import VOCAB, comm_spec, with_discrete_comm
 from teamgail.envs.registry import make_env
 from teamgail.errors import TeamGailError
 from teamgail.experiment.config import TrainConfig
@@ -29,7 +29,7 @@ _STREAMS = {"reverse": 1, "disc_init": 2, "disc_data": 3, "expert": 4, "bc": 5}
 def build_env(cfg: TrainConfig, num_envs: int, seed: int | None) -> BatchedEnv:
     """The run's batched env (wrapped with the Discrete(26) comm action for the discrete-channel baselines)."""
     env = make_env(cfg.env, num_envs=num_envs, seed=seed)
-    return DiscreteComm(env) if cfg.comm_channel == "discrete" else env
+    return with_discrete_comm(env) if cfg.comm_channel == "discrete" else env
 
 
 def demo_spec(cfg: TrainConfig) -> TeamSpec:
@@ -46,7 +46,7 @@ def run_demos(cfg: TrainConfig, demos: Demonstrations | None) -> Demonstrations 
         return demos
     from teamgail.experts.kmeans_comm import kmeans_comm_demos  # lazy: imports scikit-learn
 
-    return kmeans_comm_demos(demos, DiscreteComm(make_env(cfg.env, num_envs=1)).spec)
+    return kmeans_comm_demos(demos, comm_spec(demo_spec(cfg), VOCAB))
 
 
 def build_policy(cfg: TrainConfig, env: BatchedEnv, generator: torch.Generator) -> TeamPolicy:
