@@ -294,23 +294,29 @@ def sweep(
 
 
 def plot(
-    results_dir: Annotated[Path, tyro.conf.Positional],
+    results_dirs: Annotated[tuple[Path, ...], tyro.conf.Positional],
     out: Path | None = None,
+    envs: tuple[str, ...] = (),
     experts: Path | None = None,
     n_boot: int = 10000,
 ) -> None:
-    """Thesis-style figures and a results table from a results directory (e.g. results/fig2).
+    """Thesis-style figures and a results table from results directories (e.g. results/fig2).
 
     Args:
-        results_dir: A directory of run directories (a sweep's results, or results/ itself).
-        out: Output directory (default: RESULTS_DIR).
+        results_dirs: Directories of run directories (a sweep's results, or results/); several are drawn together.
+        out: Output directory (default: the results directory; required with several).
+        envs: Only these env panels (default: every env with runs).
         experts: Results of the table2 spec: measured expert levels instead of thesis Table 2.
         n_boot: Bootstrap resamples for the 95% confidence intervals.
     """
     from teamgail.analysis.plots import plot_results
 
     _positive(n_boot=n_boot)
-    for path in plot_results(results_dir, out or results_dir, experts=experts, n_boot=n_boot):
+    if not results_dirs:
+        raise TeamGailError("give a results directory, e.g. `teamgail plot results/fig2`.")
+    if out is None and len(results_dirs) > 1:
+        raise TeamGailError("several results directories need --out DIR for the figure and table.")
+    for path in plot_results(results_dirs, out or results_dirs[0], experts=experts, n_boot=n_boot, envs=envs):
         print(f"wrote {path}")
 
 

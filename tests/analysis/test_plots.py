@@ -116,3 +116,21 @@ def test_cli_plot_and_sweep_errors_are_one_line(tmp_path: Path, capsys: pytest.C
     with pytest.raises(SystemExit):
         main(["plot", str(tmp_path / "missing")])
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_several_results_dirs_draw_together_and_envs_filter(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from teamgail.cli import main
+
+    _run(tmp_path / "fig2", "pcp-5x5", "ours", 0, [20.0, 15.0])
+    _run(tmp_path / "fig2", "pp-5x5", "ours", 0, [18.0, 12.0])
+    _run(tmp_path / "lr", "pcp-5x5", "disc-lr-1e-3", 0, [19.0, 13.0])
+    plot_results([tmp_path / "fig2", tmp_path / "lr"], tmp_path / "o", n_boot=100, envs=["pcp-5x5"])
+    with open(tmp_path / "o" / "results.csv", newline="") as f:
+        rows = {(r["env"], r["label"]): float(r["final_mean"]) for r in csv.DictReader(f)}
+    assert rows == {("pcp-5x5", "ours"): 15.0, ("pcp-5x5", "disc-lr-1e-3"): 13.0}
+    assert (tmp_path / "o" / "results.md").read_text().startswith("# fig2 + lr")
+    with pytest.raises(TeamGailError, match="no evaluated runs of fc-5x5"):
+        plot_results(tmp_path / "fig2", tmp_path / "o", envs=["fc-5x5"])
+    with pytest.raises(SystemExit):
+        main(["plot", str(tmp_path / "fig2"), str(tmp_path / "lr")])
+    assert "need --out" in capsys.readouterr().err

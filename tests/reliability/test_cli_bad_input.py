@@ -182,6 +182,8 @@ CASES: list[tuple[list[str], list[str]]] = [
     (["sweep", FIG2, "--results", "{w}/res", "--only", "colour=red"], ["colour", "known"]),
     (["sweep", FIG2, "--results", "{w}/res", "--only", "seed"], ["KEY=VALUE"]),
     (["plot", "{w}/missing"], ["missing", "does not exist"]),
+    (["plot"], ["results directory"]),
+    (["plot", "{w}/dir", "{w}/dir"], ["--out"]),
 ]
 
 

@@ -15,6 +15,7 @@ import csv
 import io
 import json
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -245,24 +246,41 @@ def _csv(rows: list[dict]) -> str:
 
 
 def plot_results(
-    results_dir: Path, out: Path, experts: Path | None = None, n_boot: int = 10_000, seed: int = 0
+    results_dir: Path | Sequence[Path],
+    out: Path,
+    experts: Path | None = None,
+    n_boot: int = 10_000,
+    seed: int = 0,
+    envs: Sequence[str] = (),
 ) -> list[Path]:
-    """Figure ``curves.png`` + ``results.md`` / ``results.csv`` (or the expert table) for ``results_dir`` in ``out``."""
-    results_dir, out = Path(results_dir), Path(out)
-    runs = find_runs(results_dir)
+    """Figure ``curves.png`` + ``results.md`` / ``results.csv`` (or the expert table) in ``out``.
+
+    ``results_dir``: one results directory or several (their runs are drawn together, e.g. a spec
+    and the spec that adds one arm to it); ``envs``: only these env panels (default: all).
+    """
+    dirs = [Path(results_dir)] if isinstance(results_dir, (str, Path)) else [Path(d) for d in results_dir]
+    if not dirs:
+        raise TeamGailError("give at least one results directory.")
+    out = Path(out)
+    runs = [r for d in dirs for r in find_runs(d)]
+    if envs:
+        unknown = sorted(set(envs) - {r.env for r in runs})
+        if unknown:
+            raise TeamGailError(f"no evaluated runs of {', '.join(unknown)} in {', '.join(map(str, dirs))}.")
+        runs = [r for r in runs if r.env in envs]
     out.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
     if not runs:
-        rows = read_expert_summaries(results_dir)
+        rows = [row for d in dirs for row in read_expert_summaries(d)]
         if not rows:
-            raise TeamGailError(f"{results_dir} holds no evaluated runs and no expert results.")
+            raise TeamGailError(f"{', '.join(map(str, dirs))} holds no evaluated runs and no expert results.")
         write_text(out / "results.md", _expert_markdown(rows))
         write_text(out / "results.csv", _csv(rows))
         return [out / "results.md", out / "results.csv"]
     levels = expert_levels(experts)
     expert_label = "expert (measured)" if experts is not None else "expert (thesis Table 2)"
     lines = group_lines(runs, np.random.default_rng(seed), n_boot)
-    title = results_dir.resolve().name
+    title = " + ".join(d.resolve().name for d in dirs)
     written.append(plot_lines(lines, levels, out / "curves.png", title, expert_label))
     rows = results_table(lines, levels)
     write_text(out / "results.md", _markdown(rows, title))
