@@ -1,6 +1,10 @@
-"""Draw the learning-check figures of docs/results.md from the committed run files under results/.
+"""Draw the figures of docs/results.md from the committed run files under results/.
 
-.venv/bin/python experiments/learning_figures.py      # writes docs/figures/*.png, prints a table
+.venv/bin/python experiments/learning_figures.py      # writes docs/figures/*, prints a table
+
+The learning checks (results/METHOD-ENV/seedS, experiments/train_seeds.py) get one PNG each; the
+sweeps (results/<spec>/, with a sweep.json) get ``teamgail plot``'s curves.png + results.md in
+docs/figures/<figure>/ (SWEEP_FIGURES).
 """
 
 from __future__ import annotations
@@ -9,7 +13,14 @@ import json
 from pathlib import Path
 
 from teamgail.analysis.curves import plot_learning_curves
+from teamgail.analysis.plots import find_runs, plot_results
 from teamgail.experts.registry import THESIS_TABLE2
+
+SWEEP_FIGURES: dict[str, tuple[list[str], list[str]]] = {
+    "fig2": (["fig2"], []),
+    "disc-lr-and-control": (["fig2", "disc-lr", "control"], ["pcp-5x5"]),
+}
+"""docs/figures/<name>: (the results/<spec> dirs drawn together, the env panels; [] = all)."""
 
 RANDOM_PLAY = {"pp-5x5": 19.84, "pcp-5x5": 38.90}
 """Exact random-play episode lengths (tests/envs/test_contract.py computes them from the rules)."""
@@ -20,7 +31,7 @@ def main() -> None:
     root, out = Path("results"), Path("docs/figures")
     print("| method | env | seeds | env steps | final eval steps/episode per seed | mean |")
     print("|---|---|---|---|---|---|")
-    for group in sorted(p for p in root.iterdir() if p.is_dir()):
+    for group in sorted(p for p in root.iterdir() if p.is_dir() and not (p / "sweep.json").exists()):
         method, env = group.name.split("-", 1)
         if env.startswith("lfd-"):  # nocomm-lfd / comm-lfd
             method, env = f"{method}-lfd", env[4:]
@@ -37,6 +48,13 @@ def main() -> None:
         steps = max((s["env_steps"] for s in done), default=0)
         per_seed = ", ".join(f"{f:.2f}" for f in finals)
         print(f"| {method} | {env} | {len(done)}/{len(runs)} | {steps:,} | {per_seed} | {mean} |")
+
+    for name, (specs, envs) in SWEEP_FIGURES.items():
+        dirs = [root / spec for spec in specs if (root / spec).is_dir()]
+        if dirs:
+            present = {r.env for d in dirs for r in find_runs(d)}
+            for path in plot_results(dirs, out / name, envs=[e for e in envs if e in present]):
+                print(f"wrote {path}")
 
 
 if __name__ == "__main__":
