@@ -236,3 +236,28 @@ def test_only_runs_the_selection_and_leaves_the_rest_pending(tmp_path: Path) -> 
     assert report["counts"] == {"finished": 1, "pending": 3}
     done = [r["trial"] for r in report["results"] if r["status"] == "finished"]
     assert done == ["ours imitation.discriminator=local seed1"]
+
+
+def test_progress_counts_iterations_from_the_metrics_files(tmp_path: Path) -> None:
+    from teamgail.experiment.sweep_progress import SweepProgress, iterations_done
+
+    spec = load_spec(_two_by_two(tmp_path), results=tmp_path / "res")
+    trials = spec.trials
+    assert iterations_done(trials) == 0
+    trials[1].run_dir.mkdir(parents=True)
+    (trials[1].run_dir / "metrics.csv").write_text("iteration,x\n1,0\n2,0\n")
+    with SweepProgress(trials, enabled=True, poll_s=0.02) as bar:
+        assert bar.total == 4 * 2 and bar.bar.n == 2
+        with open(trials[1].run_dir / "metrics.csv", "a") as f:
+            f.write("3,0\n")
+        deadline = time.time() + 5
+        while bar.bar.n != 3 and time.time() < deadline:  # the poller picks the new row up
+            time.sleep(0.02)
+        assert bar.bar.n == 3
+        bar.trial_done({"trial": trials[0].label, "status": "failed", "error": "boom"})
+        bar.trial_done({"trial": trials[1].label, "status": "finished", "error": ""})
+        assert (bar.done, bar.failed) == (2, 1)
+    import pickle
+
+    copy = pickle.loads(pickle.dumps(bar))  # Ray Tune pickles its callbacks, which hold the bar
+    assert (copy.done, copy.failed, copy.total) == (2, 1, 8)

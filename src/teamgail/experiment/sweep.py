@@ -21,6 +21,7 @@ from teamgail.atomic import write_text
 from teamgail.errors import TeamGailError
 from teamgail.experiment.config import TrainConfig, load_config, resolve, to_dict
 from teamgail.experiment.spec import ExpertTrialConfig, SweepSpec, Trial, load_spec, select
+from teamgail.experiment.sweep_progress import SweepProgress
 
 __all__ = ["ResultFn", "load_spec", "run_local", "run_sweep", "run_trial", "sweep_command"]
 
@@ -160,38 +161,32 @@ def run_sweep(
 
 def run_local(trials: Sequence[Trial], workers: int, on_result: ResultFn, progress: bool = True) -> None:
     """Run ``trials`` in a pool of ``workers`` processes (one torch thread each); 1 = in this process."""
-    from tqdm import tqdm
+    with SweepProgress(trials, enabled=progress) as bar:
+        if workers == 1:
+            for t in trials:
+                _report(bar, on_result, run_trial(t))
+            return
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+        from concurrent.futures.process import BrokenProcessPool
 
-    bar = tqdm(total=len(trials), disable=not progress, desc="trials", unit="run")
-    if workers == 1:
-        for t in trials:
-            _report(bar, on_result, run_trial(t))
-        bar.close()
-        return
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-    from concurrent.futures.process import BrokenProcessPool
-
-    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
-        os.environ.setdefault(var, "1")  # inherited by the workers: one core each (torch_threads does torch's)
-    # spawn, not fork: the driver may hold threads (tqdm, torch) that a forked child would inherit half-locked.
-    ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=min(workers, len(trials)), mp_context=ctx) as pool:
-        futures = {pool.submit(run_trial, t): t for t in trials}
-        for fut in as_completed(futures):
-            try:
-                result = fut.result()
-            except BrokenProcessPool as err:  # a worker was killed (e.g. out of memory): rerun the sweep to resume
-                result = _result(futures[fut], "failed", time.perf_counter(), error=f"worker died: {err}")
-            _report(bar, on_result, result)
-    bar.close()
+        for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+            os.environ.setdefault(var, "1")  # inherited by the workers: one core each (torch_threads does torch's)
+        # spawn, not fork: the driver may hold threads (tqdm, torch) that a forked child would inherit half-locked.
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=min(workers, len(trials)), mp_context=ctx) as pool:
+            futures = {pool.submit(run_trial, t): t for t in trials}
+            for fut in as_completed(futures):
+                try:
+                    result = fut.result()
+                except BrokenProcessPool as err:  # a worker was killed (e.g. out of memory): rerun to resume
+                    result = _result(futures[fut], "failed", time.perf_counter(), error=f"worker died: {err}")
+                _report(bar, on_result, result)
 
 
-def _report(bar: Any, on_result: ResultFn, result: dict[str, Any]) -> None:
+def _report(bar: SweepProgress, on_result: ResultFn, result: dict[str, Any]) -> None:
     on_result(result)
-    bar.update(1)
-    if result["status"] == "failed":
-        bar.write(f"failed: {result['trial']}: {result['error']}")
+    bar.trial_done(result)
 
 
 def _write_report(spec: SweepSpec, results: dict[str, dict[str, Any]]) -> dict[str, Any]:

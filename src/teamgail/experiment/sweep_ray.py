@@ -52,7 +52,7 @@ def run_ray(
 ) -> None:
     """Run ``trials`` as a Tune grid over their indices; ``on_result`` gets each result row as it arrives."""
     ray, tune = _import_ray()
-    from tqdm import tqdm
+    from teamgail.experiment.sweep_progress import SweepProgress
 
     cpus = max(1, max(t.config.torch_threads if isinstance(t.config, TrainConfig) else 1 for t in trials))
     cluster = address or os.environ.get("RAY_ADDRESS")
@@ -64,41 +64,41 @@ def run_ray(
         else:
             kwargs["num_cpus"] = (workers or os.cpu_count() or 1) * cpus
         ray.init(**kwargs)
-    bar = tqdm(total=len(trials), disable=not progress, desc="trials (ray)", unit="run")
     seen: set[int] = set()
+    bar = SweepProgress(trials, enabled=progress, desc="sweep (ray)")
 
     class _Progress(tune.Callback):  # runs in the driver: the local bar and sweep.json as results arrive
         def on_trial_result(self, iteration: int, trials: list, trial: Any, result: dict, **info: Any) -> None:
             index = trial.config["index"]
             if index not in seen and "status" in result:
                 seen.add(index)
-                on_result({k: result.get(k) for k in RESULT_KEYS})
-                bar.update(1)
-                if result["status"] == "failed":
-                    bar.write(f"failed: {result['trial']}: {result['error']}")
+                row = {k: result.get(k) for k in RESULT_KEYS}
+                on_result(row)
+                bar.trial_done(row)
 
     try:
-        tuner = tune.Tuner(
-            tune.with_resources(tune.with_parameters(_tune_trial, trials=list(trials)), {"cpu": cpus}),
-            param_space={"index": tune.grid_search(list(range(len(trials))))},
-            tune_config=tune.TuneConfig(max_concurrent_trials=workers),
-            run_config=tune.RunConfig(
-                name=f"sweep-{int(time.time())}",
-                storage_path=str(Path(storage).resolve()),
-                failure_config=tune.FailureConfig(max_failures=0),
-                callbacks=[_Progress()],
-                verbose=0,
-            ),
-        )
-        grid = tuner.fit()
-        for res in grid:  # a trial Tune itself lost (e.g. its node died) never reported: record it
-            index = res.config["index"]
-            if index not in seen:
-                t = trials[index]
-                error = f"ray trial did not report: {res.error}"
-                on_result({"trial": t.label, "run_dir": str(t.run_dir), "status": "failed", "error": error})
-                bar.update(1)
+        with bar:
+            tuner = tune.Tuner(
+                tune.with_resources(tune.with_parameters(_tune_trial, trials=list(trials)), {"cpu": cpus}),
+                param_space={"index": tune.grid_search(list(range(len(trials))))},
+                tune_config=tune.TuneConfig(max_concurrent_trials=workers),
+                run_config=tune.RunConfig(
+                    name=f"sweep-{int(time.time())}",
+                    storage_path=str(Path(storage).resolve()),
+                    failure_config=tune.FailureConfig(max_failures=0),
+                    callbacks=[_Progress()],
+                    verbose=0,
+                ),
+            )
+            grid = tuner.fit()
+            for res in grid:  # a trial Tune itself lost (e.g. its node died) never reported: record it
+                index = res.config["index"]
+                if index not in seen:
+                    t = trials[index]
+                    error = f"ray trial did not report: {res.error}"
+                    row = {"trial": t.label, "run_dir": str(t.run_dir), "status": "failed", "error": error}
+                    on_result(row)
+                    bar.trial_done(row)
     finally:
-        bar.close()
         if started:
             ray.shutdown()
