@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from teamgail.analysis.curves import plot_learning_curves
+from teamgail.analysis.curves import plot_learning_curves, read_eval_curve
 from teamgail.analysis.plots import find_runs, plot_results
 from teamgail.experts.registry import THESIS_TABLE2
 
@@ -49,12 +49,37 @@ def main() -> None:
         per_seed = ", ".join(f"{f:.2f}" for f in finals)
         print(f"| {method} | {env} | {len(done)}/{len(runs)} | {steps:,} | {per_seed} | {mean} |")
 
+    print()
+    print(sweep_table(root))
     for name, (specs, envs) in SWEEP_FIGURES.items():
         dirs = [root / spec for spec in specs if (root / spec).is_dir()]
         if dirs:
             present = {r.env for d in dirs for r in find_runs(d)}
             for path in plot_results(dirs, out / name, envs=[e for e in envs if e in present]):
                 print(f"wrote {path}")
+
+
+def sweep_table(root: Path, last: int = 5) -> str:
+    """Markdown: every sweep run with its env steps, final eval, mean of the last ``last`` evals, best eval."""
+    lines = [
+        f"| spec | variant | env | seed | env steps | final eval | mean of last {last} evals | best | finished |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for spec in sorted(p for p in root.iterdir() if (p / "sweep.json").exists()):
+        for run in sorted(spec.glob("*/*/seed*")):
+            if not (run / "trial.json").exists():
+                continue
+            trial = json.loads((run / "trial.json").read_text())
+            x, y = read_eval_curve(run)
+            if not len(y):
+                continue
+            env = trial["point"].get("env", json.loads((run / "config.json").read_text())["env"])
+            done = "yes" if (run / "summary.json").exists() else "no"
+            lines.append(
+                f"| {spec.name} | {trial['variant']} | {env} | {trial['seed']} | {int(x[-1]):,} | {y[-1]:.2f} | "
+                f"{y[-last:].mean():.2f} | {y.min():.2f} | {done} |"
+            )
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":
