@@ -5,6 +5,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import shutil
+import subprocess
+import sys
 from collections.abc import Callable
 from pathlib import Path
 
@@ -14,6 +16,7 @@ from teamgail.algos.ppo import PPOConfig
 from teamgail.errors import TeamGailError
 from teamgail.experiment import run as run_mod
 from teamgail.experiment.config import TrainConfig, from_dict, load_config, resolve, to_dict
+from teamgail.experiment.lock import RunBusyError, run_lock
 from teamgail.experiment.replay import evaluate_run, render_run
 
 TINY = TrainConfig(
@@ -130,3 +133,39 @@ def test_a_run_on_a_user_env_resumes_with_fresh_episodes(
     again = run_mod.resume(tmp_path / "copy")
     assert _values(run_mod.MetricsFile.read(tmp_path / "copy" / "metrics.csv")) == _values(rows)
     assert again["final_eval_mean_steps"] == summary["final_eval_mean_steps"]
+
+
+def _hold_lock(run_dir: Path) -> subprocess.Popen:
+    """Another process holding the run directory's lock (as a live training run does)."""
+    code = "import fcntl, os, sys, time; fd = os.open(sys.argv[1], os.O_RDONLY); fcntl.flock(fd, fcntl.LOCK_EX); "
+    code += "print('locked', flush=True); time.sleep(60)"
+    proc = subprocess.Popen([sys.executable, "-c", code, str(run_dir)], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout is not None and proc.stdout.readline().strip() == "locked"
+    return proc
+
+
+def test_a_run_directory_in_use_is_refused_and_free_again_when_its_process_dies(
+    tmp_path: Path, crash: Callable[..., None]
+) -> None:
+    pytest.importorskip("fcntl")
+    crash(TINY, tmp_path / "crash")
+    before = {p: p.read_bytes() for p in (tmp_path / "crash").rglob("*") if p.is_file()}
+    proc = _hold_lock(tmp_path / "crash")
+    try:
+        with pytest.raises(RunBusyError, match="in use by another teamgail process"):
+            run_mod.resume(tmp_path / "crash")
+        (tmp_path / "fresh").mkdir()
+        holder = _hold_lock(tmp_path / "fresh")
+        with pytest.raises(RunBusyError):
+            run_mod.train(TINY, run_dir=tmp_path / "fresh")
+        holder.kill()
+        holder.wait()
+        assert not any((tmp_path / "fresh").iterdir())  # refused before anything was written
+    finally:
+        proc.kill()
+        proc.wait()
+    assert {p: p.read_bytes() for p in (tmp_path / "crash").rglob("*") if p.is_file()} == before
+    # A second holder is refused even within one process (flock is per open file).
+    with run_lock(tmp_path / "crash"), pytest.raises(RunBusyError), run_lock(tmp_path / "crash"):
+        pass
+    assert run_mod.resume(tmp_path / "crash")["iterations"] == TINY.iterations  # the dead holder's lock is gone

@@ -261,3 +261,17 @@ def test_progress_counts_iterations_from_the_metrics_files(tmp_path: Path) -> No
 
     copy = pickle.loads(pickle.dumps(bar))  # Ray Tune pickles its callbacks, which hold the bar
     assert (copy.done, copy.failed, copy.total) == (2, 1, 8)
+
+
+def test_a_trial_another_process_is_running_is_left_alone(tmp_path: Path) -> None:
+    pytest.importorskip("fcntl")
+    from teamgail.experiment.lock import run_lock
+
+    spec = load_spec(_two_by_two(tmp_path), results=tmp_path / "res", iterations_override=1)
+    busy = spec.trials[0]
+    busy.run_dir.mkdir(parents=True)
+    with run_lock(busy.run_dir):  # as a second sweep over the same spec would find it
+        report = run_sweep(spec, workers=1, progress=False)
+    assert report["counts"] == {"busy": 1, "finished": 3}
+    assert not (busy.run_dir / "error.txt").exists() and not (busy.run_dir / "config.json").exists()
+    assert run_sweep(spec, workers=1, progress=False)["counts"] == {"finished": 1, "skipped": 3}

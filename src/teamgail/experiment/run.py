@@ -41,6 +41,7 @@ from teamgail.experiment.checkpoint import load_checkpoint, restore_run, run_sta
 from teamgail.experiment.config import TrainConfig, load_config, resolve, to_dict
 from teamgail.experiment.evaluate import evaluate_policy
 from teamgail.experiment.health import HealthMonitor, NumericalError
+from teamgail.experiment.lock import run_lock
 
 TIMING_PREFIX = "time_"
 EVAL_KEYS = ("eval_mean_steps", "eval_std_steps", "eval_success_rate")
@@ -71,12 +72,15 @@ def train(
         load_demonstrations(cfg.demos, demo_spec(cfg))
         cfg = dataclasses.replace(cfg, demos=str(Path(cfg.demos).resolve()))  # resumable from any directory
     _make_dir(run_dir)
-    try:
-        write_text(run_dir / "config.json", json.dumps(to_dict(cfg), indent=2) + "\n")
-    except OSError as err:
-        raise _write_error(run_dir, err) from None
-    learner, imitation = setup_run(cfg, run_dir)
-    return _run(cfg, run_dir, learner, imitation, progress)
+    with run_lock(run_dir):
+        if (run_dir / "config.json").exists():  # another process started this run meanwhile
+            raise TeamGailError(f"run directory {run_dir} already holds a run; resume it with --resume or pick --out.")
+        try:
+            write_text(run_dir / "config.json", json.dumps(to_dict(cfg), indent=2) + "\n")
+        except OSError as err:
+            raise _write_error(run_dir, err) from None
+        learner, imitation = setup_run(cfg, run_dir)
+        return _run(cfg, run_dir, learner, imitation, progress)
 
 
 def resume(run_dir: Path, progress: bool = False) -> dict[str, Any]:
@@ -85,20 +89,24 @@ def resume(run_dir: Path, progress: bool = False) -> dict[str, Any]:
     if not run_dir.is_dir():
         what = "is not a directory" if run_dir.exists() else "does not exist"
         raise TeamGailError(f"run directory {run_dir} {what}.")
-    if not (run_dir / "config.json").exists():  # killed between mkdir and the config write: nothing to resume
-        raise TeamGailError(f"{run_dir} holds no run (no config.json); start it with `teamgail train --out {run_dir}`.")
-    _remove_stale_temporaries(run_dir)
-    cfg = resolve(load_config(run_dir / "config.json"))
-    checkpoint = run_dir / "checkpoint.pt"
-    state = load_checkpoint(checkpoint) if checkpoint.exists() else None
-    learner, imitation = setup_run(cfg, run_dir, state)
-    if state is not None and not learner.env.restorable:
-        print(
-            f"note: {cfg.env} cannot save its simulator state, so the resumed run restarts the episodes that were "
-            "in progress (networks, optimisers and counters continue; metrics differ from an uninterrupted run).",
-            file=sys.stderr,
-        )
-    return _run(cfg, run_dir, learner, imitation, progress)
+    with run_lock(run_dir):  # before anything is touched: the temporaries may be a live writer's
+        if not (run_dir / "config.json").exists():  # killed between mkdir and the config write: nothing to resume
+            raise TeamGailError(
+                f"{run_dir} holds no run (no config.json); start it with `teamgail train --out {run_dir}`."
+            )
+        _remove_stale_temporaries(run_dir)
+        cfg = resolve(load_config(run_dir / "config.json"))
+        checkpoint = run_dir / "checkpoint.pt"
+        state = load_checkpoint(checkpoint) if checkpoint.exists() else None
+        learner, imitation = setup_run(cfg, run_dir, state)
+        if state is not None and not learner.env.restorable:
+            print(
+                f"note: {cfg.env} cannot save its simulator state, so the resumed run restarts the episodes that "
+                "were in progress (networks, optimisers and counters continue; metrics differ from an uninterrupted "
+                "run).",
+                file=sys.stderr,
+            )
+        return _run(cfg, run_dir, learner, imitation, progress)
 
 
 def demonstrations(cfg: TrainConfig, run_dir: Path) -> Demonstrations | None:

@@ -2,8 +2,9 @@
 
 The same ``run_trial`` serves every backend (``sweep_ray`` for Ray Tune). A sweep writes
 ``<results>/<name>/sweep.json`` after every trial: each trial's status (finished, skipped, failed,
-pending), wall seconds, final evaluation and error. A failed trial's traceback is in its
-``error.txt``; rerunning the sweep retries it (an interrupted one resumes from its checkpoint).
+pending, or busy: another process holds its run directory), wall seconds, final evaluation and
+error. A failed trial's traceback is in its ``error.txt``; rerunning the sweep retries it (an
+interrupted one resumes from its checkpoint).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from typing import Any, Literal
 from teamgail.atomic import write_text
 from teamgail.errors import TeamGailError
 from teamgail.experiment.config import TrainConfig, load_config, resolve, to_dict
+from teamgail.experiment.lock import RunBusyError
 from teamgail.experiment.spec import ExpertTrialConfig, SweepSpec, Trial, load_spec, select
 from teamgail.experiment.sweep_progress import SweepProgress
 
@@ -43,6 +45,8 @@ def run_trial(trial: Trial) -> dict[str, Any]:
         info = {"spec": trial.spec, "variant": trial.variant, "point": dict(trial.point), "seed": trial.seed}
         write_text(d / "trial.json", json.dumps(info, indent=2) + "\n")
         summary = _execute(trial, status)
+    except RunBusyError as err:  # another sweep (or train --resume) is running it: leave it alone
+        return _result(trial, "busy", t0, error=str(err))
     except Exception as err:  # a failing trial is recorded and the sweep goes on (KeyboardInterrupt is not caught)
         d.mkdir(parents=True, exist_ok=True)
         write_text(d / "error.txt", traceback.format_exc())

@@ -72,6 +72,8 @@ class SweepProgress:
             if result["status"] == "failed":
                 self.failed += 1
                 self.bar.write(f"failed: {result['trial']}: {result['error']}")
+            elif result["status"] == "busy":
+                self.bar.write(f"busy, left alone: {result['trial']} (another process is training it)")
         self.refresh()
 
     def refresh(self) -> None:
