@@ -16,6 +16,7 @@ public ``reset``/``step`` (user PettingZoo envs), with the same observations and
 from __future__ import annotations
 
 import dataclasses
+from typing import NoReturn
 
 import numpy as np
 
@@ -167,14 +168,11 @@ class StepDiscreteComm(BatchedEnv):
         """Not possible: the wrapped env's state cannot be written back."""
         raise TeamGailError(f"{self.spec.env_id} wraps an env whose state teamgail cannot restore; reset() it instead.")
 
-    def _init_state(self, n: int) -> dict[str, np.ndarray]:
+    def _no_array_state(self, *args: object) -> NoReturn:
         raise TeamGailError("StepDiscreteComm has no array state; use reset() and step().")
 
-    def _transition(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        raise TeamGailError("StepDiscreteComm has no array state; use reset() and step().")
-
-    def _observe(self, idx: np.ndarray | None = None) -> Obs:
-        raise TeamGailError("StepDiscreteComm has no array state; use reset() and step().")
+    # The array-state hooks of BatchedEnv: this wrapper works through the wrapped env's reset/step instead.
+    _init_state = _transition = _observe = _no_array_state  # type: ignore[assignment]
 
     def frame(self, e: int = 0) -> GridFrame:
         """The wrapped env's frame of copy e."""
