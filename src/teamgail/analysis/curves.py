@@ -41,6 +41,7 @@ def plot_learning_curves(
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import EngFormatter
 
     fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=120)
     for label, dirs in curves.items():
@@ -57,6 +58,7 @@ def plot_learning_curves(
     for i, (label, value) in enumerate((levels or {}).items()):
         ax.axhline(value, linestyle="--", color=f"C{i + 5}", label=f"{label} ({value:.2f})")
     ax.set_xlabel("environment steps")
+    ax.xaxis.set_major_formatter(EngFormatter(sep=""))  # 500k, 1M: no overlapping digits
     ax.set_ylabel("steps per episode (lower is better)")
     ax.set_title(title)
     ax.grid(alpha=0.3)

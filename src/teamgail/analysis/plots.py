@@ -158,6 +158,7 @@ def plot_lines(lines: list[Line], levels: dict[str, float], out: Path, title: st
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import EngFormatter
 
     envs = sorted({ln.env for ln in lines}, key=env_sort_key)
     labels = sorted({ln.label for ln in lines})
@@ -174,6 +175,7 @@ def plot_lines(lines: list[Line], levels: dict[str, float], out: Path, title: st
             ax.axhline(levels[env], color="black", ls="--", lw=1, label=expert_label)
         ax.set_title(env)
         ax.set_xlabel("environment interactions")
+        ax.xaxis.set_major_formatter(EngFormatter(sep=""))  # 500k, 1M: no overlapping digits
         ax.set_ylabel("steps per episode")
         ax.grid(alpha=0.3)
     for ax in list(axes.flat)[len(envs) :]:
