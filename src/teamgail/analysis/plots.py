@@ -184,9 +184,11 @@ def plot_lines(lines: list[Line], levels: dict[str, float], out: Path, title: st
     for ax in axes.flat:
         for h, lab in zip(*ax.get_legend_handles_labels()):
             handles.setdefault(lab, h)
-    fig.legend(handles.values(), handles.keys(), loc="lower center", ncol=min(5, len(handles)), fontsize=8)
+    ncol = min(5, len(handles)) if ncols > 1 else 2  # one panel is too narrow for a legend of one row
+    fig.legend(handles.values(), handles.keys(), loc="lower center", ncol=ncol, fontsize=8)
     fig.suptitle(title)
-    fig.tight_layout(rect=(0, 0.08 if nrows == 1 else 0.05, 1, 1))
+    bottom = (0.08 if ncol >= len(handles) else 0.16) if nrows == 1 else 0.05
+    fig.tight_layout(rect=(0, bottom, 1, 1))
     out.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(out, suffix=".tmp.png") as tmp:
         fig.savefig(tmp, format="png")
