@@ -8,6 +8,7 @@ import subprocess
 import sys
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pytest
 import torch
@@ -84,10 +85,11 @@ def test_impossible_imitation_configs(cfg: TrainConfig, needle: str) -> None:
 
 
 def test_resume_after_crash_equals_uninterrupted_for_ours(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, crash: Callable[..., None]
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, killed_at: Callable[[int], Any]
 ) -> None:
     full = run_mod.train(OURS, run_dir=tmp_path / "full")
-    crash(OURS, tmp_path / "crash")
+    with killed_at(4):  # after the checkpoint at iteration 2 and one more row
+        run_mod.train(OURS, run_dir=tmp_path / "crash")
 
     def no_collect(*a, **kw):  # type: ignore[no-untyped-def]
         raise AssertionError("a resumed run must reuse its cached demonstrations")

@@ -9,6 +9,7 @@ import subprocess
 import sys
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -53,9 +54,10 @@ def test_run_directory_contents(tmp_path: Path) -> None:
         run_mod.train(TINY, run_dir=d)
 
 
-def test_resume_after_crash_equals_uninterrupted(tmp_path: Path, crash: Callable[..., None]) -> None:
+def test_resume_after_crash_equals_uninterrupted(tmp_path: Path, killed_at: Callable[[int], Any]) -> None:
     full = run_mod.train(TINY, run_dir=tmp_path / "full")
-    crash(TINY, tmp_path / "crash")
+    with killed_at(4):  # after the checkpoint at iteration 2 and one more row
+        run_mod.train(TINY, run_dir=tmp_path / "crash")
     assert len(run_mod.MetricsFile.read(tmp_path / "crash" / "metrics.csv")) == 3
     resumed = run_mod.resume(tmp_path / "crash")
     a = _values(run_mod.MetricsFile.read(tmp_path / "full" / "metrics.csv"))
@@ -117,12 +119,13 @@ def test_default_run_dir_has_no_colon_for_user_env_ids() -> None:
 
 
 def test_a_run_on_a_user_env_resumes_with_fresh_episodes(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str], crash: Callable[..., None]
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str], killed_at: Callable[[int], Any]
 ) -> None:
     """A foreign simulator cannot be checkpointed: resume restarts its episodes but keeps everything else."""
     monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[2]))
     cfg = dataclasses.replace(TINY, env="examples.speaker_listener:make_env", num_envs=4)
-    crash(cfg, tmp_path / "crash")
+    with killed_at(4):  # after the checkpoint at iteration 2 and one more row
+        run_mod.train(cfg, run_dir=tmp_path / "crash")
     shutil.copytree(tmp_path / "crash", tmp_path / "copy")
     summary = run_mod.resume(tmp_path / "crash")
     assert "restarts the episodes" in capsys.readouterr().err
@@ -145,10 +148,11 @@ def _hold_lock(run_dir: Path) -> subprocess.Popen:
 
 
 def test_a_run_directory_in_use_is_refused_and_free_again_when_its_process_dies(
-    tmp_path: Path, crash: Callable[..., None]
+    tmp_path: Path, killed_at: Callable[[int], Any]
 ) -> None:
     pytest.importorskip("fcntl")
-    crash(TINY, tmp_path / "crash")
+    with killed_at(4):  # after the checkpoint at iteration 2 and one more row
+        run_mod.train(TINY, run_dir=tmp_path / "crash")
     before = {p: p.read_bytes() for p in (tmp_path / "crash").rglob("*") if p.is_file()}
     proc = _hold_lock(tmp_path / "crash")
     try:

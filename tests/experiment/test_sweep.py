@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -145,24 +147,14 @@ def test_local_pool_sweep_then_skip_finished(tmp_path: Path) -> None:
     assert all((d / "metrics.csv").stat().st_mtime_ns == s for d, s in stamps.items())
 
 
-def test_interrupted_trial_is_resumed_exactly(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_interrupted_trial_is_resumed_exactly(tmp_path: Path, killed_at: Callable[[int], Any]) -> None:
     body = "seeds = [0]\n" + TINY_BASE.replace("iterations = 2", "iterations = 3") + '[[variants]]\nname = "rl"\n'
     spec = load_spec(_spec(tmp_path, body), results=tmp_path / "res")
     (trial,) = spec.trials
     reference = run_mod.train(trial.config, run_dir=tmp_path / "reference")
-    real, calls = run_mod.train_iteration, {"n": 0}
-
-    def dying(learner, *a, **kw):  # type: ignore[no-untyped-def]
-        calls["n"] += 1
-        if calls["n"] == 3:
-            raise KeyboardInterrupt("killed")
-        return real(learner, *a, **kw)
-
-    monkeypatch.setattr(run_mod, "train_iteration", dying)
-    with pytest.raises(KeyboardInterrupt):
+    with killed_at(3):
         run_sweep(spec, workers=1, progress=False)
     assert trial.status() == "interrupted"
-    monkeypatch.setattr(run_mod, "train_iteration", real)
     report = run_sweep(spec, workers=1, progress=False)
     assert report["counts"] == {"finished": 1}
     strip = lambda rows: [{k: v for k, v in r.items() if not k.startswith("time_")} for r in rows]  # noqa: E731

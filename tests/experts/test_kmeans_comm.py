@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -129,24 +131,14 @@ def test_comm_lfd_resolves_to_the_thesis_baseline() -> None:
     assert resolve(_tiny(method="rl", imitation={"bc": "online"})).uses_demos
 
 
-def test_comm_lfd_run_resumes_exactly(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_comm_lfd_run_resumes_exactly(tmp_path: Path, killed_at: Callable[[int], Any]) -> None:
     """The K-means demos are rebuilt on resume; the resumed metrics equal an uninterrupted run's."""
     from teamgail.experiment import run as run_mod
 
     cfg = _tiny(method="comm-lfd", imitation={"bc": "online", "bc_weight": 0.3})
     run_mod.train(cfg, run_dir=tmp_path / "full")
-    real, calls = run_mod.train_iteration, {"n": 0}
-
-    def dying(learner, *a, **kw):  # type: ignore[no-untyped-def]
-        calls["n"] += 1
-        if calls["n"] == 3:
-            raise KeyboardInterrupt("killed")
-        return real(learner, *a, **kw)
-
-    monkeypatch.setattr(run_mod, "train_iteration", dying)
-    with pytest.raises(KeyboardInterrupt):
+    with killed_at(3):
         run_mod.train(cfg, run_dir=tmp_path / "cut")
-    monkeypatch.setattr(run_mod, "train_iteration", real)
     run_mod.resume(tmp_path / "cut")
 
     def rows(d: Path) -> list[dict[str, str]]:
