@@ -8,6 +8,9 @@ Targets: easy ≤ 0.35 s, medium ≤ 1.5 s.
 ``--method ours`` times the thesis method instead (built from the run config: mixed discriminator,
 reconstruction, 10,000 expert demo steps; medium adds online BC with λ2 = 10^-0.5 on the preset's B 32).
 
+``--compile`` times the ``torch.compile``d losses (``TrainConfig.compile``); the compilation happens in
+the warm-up iteration, whose time is printed separately.
+
 ``--learn-seconds S`` instead runs the ``rl`` learning check for about S seconds: easy preset,
 concat (differentiable) channel, environment reward on pp-5x5, printing the mean steps per
 finished episode (random play ≈ 19.9, expert 8.57, target ≤ 12 at 2M env steps).
@@ -37,7 +40,18 @@ def _env(preset: str, num_envs: int, seed: int):
     return make_env("pcp-10x10", num_envs, seed)
 
 
-def measure(preset: str, num_envs: int, iterations: int, seed: int = 0) -> dict[str, float]:
+def _timed(learner, hooks: dict, iterations: int) -> dict[str, float]:
+    """Median seconds per iteration (and its parts) after one untimed warm-up (which compiles, if asked)."""
+    t0 = time.perf_counter()
+    train_iteration(learner, **hooks)
+    warmup = time.perf_counter() - t0
+    stats = [train_iteration(learner, **hooks) for _ in range(iterations)]
+    out = {k: statistics.median(s[k] for s in stats) for k in ("time_iteration", "time_collect", "time_update")}
+    out["warmup"] = warmup
+    return out
+
+
+def measure(preset: str, num_envs: int, iterations: int, seed: int = 0, compile: bool = False) -> dict[str, float]:
     """Median seconds per iteration (and its collect/update parts) over ``iterations`` timed iterations."""
     env = _env(preset, num_envs, seed)
     hidden, comm, segs = (64, "concat", 8) if preset == "easy" else (256, "attention", 32)
@@ -45,29 +59,24 @@ def measure(preset: str, num_envs: int, iterations: int, seed: int = 0) -> dict[
     policy = TeamPolicy(env.spec, hidden, comm, generator=gen)
     critic = CentralCritic(env.spec, hidden, generator=gen)
     cfg = PPOConfig(rollout_steps=4096, segments_per_minibatch=segs)
-    learner = make_learner(env, policy, critic, cfg, seed)
-    train_iteration(learner)  # warm-up
-    stats = [train_iteration(learner) for _ in range(iterations)]
-    out = {k: statistics.median(s[k] for s in stats) for k in ("time_iteration", "time_collect", "time_update")}
+    learner = make_learner(env, policy, critic, cfg, seed, compile=compile)
+    out = _timed(learner, {}, iterations)
     out["env_id"] = env.spec.env_id  # type: ignore[assignment]
     return out
 
 
-def measure_ours(preset: str, num_envs: int, iterations: int, seed: int = 0) -> dict[str, float]:
+def measure_ours(preset: str, num_envs: int, iterations: int, seed: int = 0, compile: bool = False) -> dict[str, float]:
     """Like ``measure`` for method ``ours`` (discriminator steps, L_R, and on medium the online BC term)."""
     from teamgail.data.collect import collect_demonstrations
     from teamgail.experiment.build import build_run
     from teamgail.experiment.config import TrainConfig, resolve
 
     env_id = "pp-5x5" if preset == "easy" else "pcp-10x10"
-    cfg = resolve(TrainConfig(env=env_id, method="ours", num_envs=num_envs, seed=seed))
+    cfg = resolve(TrainConfig(env=env_id, method="ours", num_envs=num_envs, seed=seed, compile=compile))
     demos = collect_demonstrations(env_id, cfg.imitation.demo_steps, seed)
     learner, imitation = build_run(cfg, demos)
     assert imitation is not None
-    hooks = imitation.hooks()
-    train_iteration(learner, **hooks)  # warm-up
-    stats = [train_iteration(learner, **hooks) for _ in range(iterations)]
-    out = {k: statistics.median(s[k] for s in stats) for k in ("time_iteration", "time_collect", "time_update")}
+    out = _timed(learner, imitation.hooks(), iterations)
     out["env_id"] = env_id  # type: ignore[assignment]
     return out
 
@@ -119,6 +128,7 @@ def main() -> None:
     parser.add_argument(
         "--method", choices=["rl", "ours"], default="rl", help="rl: env reward; ours: the thesis method"
     )
+    parser.add_argument("--compile", action="store_true", help="torch.compile the minibatch losses")
     args = parser.parse_args()
     torch.set_num_threads(1)
     if args.learn_seconds > 0:
@@ -126,14 +136,16 @@ def main() -> None:
         return
     op_us, gflops = calibrate()
     print(f"machine: {op_us:.1f} µs per tiny tensor op, {gflops:.0f} GFLOP/s single-thread GEMM\n")
-    print("| preset | env | E | s/iteration | collect | update | target |")
-    print("|---|---|---|---|---|---|---|")
+    print("| preset | env | E | compile | s/iteration | collect | update | warm-up | target |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for preset in args.presets:
-        r = (measure_ours if args.method == "ours" else measure)(preset, args.num_envs, args.iterations)
+        fn = measure_ours if args.method == "ours" else measure
+        r = fn(preset, args.num_envs, args.iterations, compile=args.compile)
         target = f"≤ {TARGETS[preset]}" if args.method == "rl" else "(rl targets only)"
         print(
-            f"| {preset} | {r['env_id']} | {args.num_envs} | {r['time_iteration']:.3f} | {r['time_collect']:.3f} "
-            f"| {r['time_update']:.3f} | {target} |"
+            f"| {preset} | {r['env_id']} | {args.num_envs} | {'yes' if args.compile else 'no'} "
+            f"| {r['time_iteration']:.3f} | {r['time_collect']:.3f} | {r['time_update']:.3f} | {r['warmup']:.1f} "
+            f"| {target} |"
         )
 
 

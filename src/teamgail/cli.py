@@ -269,6 +269,7 @@ def sweep(
     iterations_override: int | None = None,
     dry_run: bool = False,
     progress: bool = True,
+    compile: bool = False,
 ) -> None:
     """Run every trial of an experiment spec (experiments/*.toml): finished runs skipped, interrupted ones resumed.
 
@@ -283,12 +284,13 @@ def sweep(
         iterations_override: Smoke test: this many iterations per trial, under RESULTS/NAME@itN.
         dry_run: List the trials and their state without running anything.
         progress: Show a progress bar.
+        compile: torch.compile every trial's losses (faster from ~100 iterations; runs keep their identity).
     """
     from teamgail.experiment.sweep import sweep_command
 
     print(
         sweep_command(
-            spec, backend, workers, address, results, max_trials, iterations_override, dry_run, progress, only
+            spec, backend, workers, address, results, max_trials, iterations_override, dry_run, progress, only, compile
         )
     )
 

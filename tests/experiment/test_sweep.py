@@ -267,3 +267,25 @@ def test_a_trial_another_process_is_running_is_left_alone(tmp_path: Path) -> Non
     assert report["counts"] == {"busy": 1, "finished": 3}
     assert not (busy.run_dir / "error.txt").exists() and not (busy.run_dir / "config.json").exists()
     assert run_sweep(spec, workers=1, progress=False)["counts"] == {"finished": 1, "skipped": 3}
+
+
+def test_switching_compile_or_threads_keeps_a_finished_run(tmp_path: Path) -> None:
+    # How a run executes (compile, torch_threads) is not part of its identity: the finished run counts.
+    body = "seeds = [0]\n" + TINY_BASE + '[[variants]]\nname = "rl"\n'
+    path = _spec(tmp_path, body)
+    assert run_sweep(load_spec(path, results=tmp_path / "res"), workers=1, progress=False)["counts"] == {"finished": 1}
+    path.write_text(body.replace("[base]\n", "[base]\ncompile = true\ntorch_threads = 2\n"))
+    spec = load_spec(path, results=tmp_path / "res")
+    assert spec.trials[0].config.compile is True  # the switch reached the trial's config
+    assert run_sweep(spec, workers=1, progress=False)["counts"] == {"skipped": 1}
+
+
+def test_sweep_compile_flag_switches_every_train_trial(tmp_path: Path) -> None:
+    from teamgail.experiment.sweep import with_compile
+
+    body = "seeds = [0, 1]\n" + TINY_BASE + '[[variants]]\nname = "rl"\n'
+    spec = load_spec(_spec(tmp_path, body), results=tmp_path / "res")
+    assert not any(t.config.compile for t in spec.trials)
+    on = with_compile(spec)
+    assert all(t.config.compile for t in on.trials)
+    assert [t.run_dir for t in on.trials] == [t.run_dir for t in spec.trials]  # same runs, executed differently

@@ -10,7 +10,7 @@ lane's consecutive segments and zeroed at episode starts (truncated BPTT, §4.1)
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import torch
 from torch import Tensor, nn
@@ -26,9 +26,16 @@ def bc_log_probs(policy: TeamPolicy, seg: DemoSegments) -> tuple[Tensor, Tensor]
     return log_probs(out.logits, seg.actions), out.h_last
 
 
-def bc_loss(policy: TeamPolicy, sampler: SegmentSampler) -> Tensor:
-    """L_BC on the sampler's next segment batch (mean over steps, segments and agents); carries the GRU states on."""
-    logp, h_last = bc_log_probs(policy, sampler.sample())
+LogProbsFn = Callable[[TeamPolicy, DemoSegments], tuple[Tensor, Tensor]]
+"""``bc_log_probs``' signature."""
+
+
+def bc_loss(policy: TeamPolicy, sampler: SegmentSampler, log_probs_fn: LogProbsFn = bc_log_probs) -> Tensor:
+    """L_BC on the sampler's next segment batch (mean over steps, segments and agents); carries the GRU states on.
+
+    ``log_probs_fn`` is ``bc_log_probs`` or its compiled form.
+    """
+    logp, h_last = log_probs_fn(policy, sampler.sample())
     sampler.carry(h_last)
     return -logp.mean()
 

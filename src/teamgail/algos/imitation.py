@@ -18,7 +18,8 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
-from teamgail.algos.bc import bc_loss
+from teamgail.algos.bc import bc_log_probs, bc_loss
+from teamgail.algos.compile import maybe_compile
 from teamgail.algos.ppo import ExtraLoss, Minibatch
 from teamgail.algos.rollout import RolloutBuffer
 from teamgail.algos.trainer import RewardFn, RolloutHook
@@ -45,9 +46,11 @@ class Imitation:
         bc: SegmentSampler | None = None,
         bc_weight: float = 0.0,
         disc_batch: int = 128,
+        compile: bool = False,
     ) -> None:
         """``expert`` samples demo transitions (None only for an untrained discriminator); ``generator`` shuffles
-        the rollout's transitions; ``rec_weight`` λ1 needs ``reverse``; ``bc_weight`` λ2 > 0 needs ``bc``."""
+        the rollout's transitions; ``rec_weight`` λ1 needs ``reverse``; ``bc_weight`` λ2 > 0 needs ``bc``;
+        ``compile`` compiles L_R and the BC forward pass (algos/compile.py)."""
         if trainer.optimizer is not None and expert is None:
             raise TeamGailError("a trained discriminator needs demonstrations (an expert sampler).")
         if rec_weight < 0 or bc_weight < 0:
@@ -59,6 +62,8 @@ class Imitation:
         self.policy, self.trainer, self.expert, self.generator = policy, trainer, expert, generator
         self.transform, self.reverse, self.rec_weight = transform, reverse, rec_weight
         self.bc, self.bc_weight, self.disc_batch = bc, bc_weight, disc_batch
+        self._rec_loss = maybe_compile(reconstruction_loss, compile and rec_weight > 0)
+        self._bc_log_probs = maybe_compile(bc_log_probs, compile and bc_weight > 0)
         self._sums: dict[str, Tensor] = {}
         self._counts: dict[str, int] = {}
 
@@ -83,12 +88,12 @@ class Imitation:
         loss = torch.zeros(())
         if self.rec_weight > 0:
             assert self.reverse is not None and mb.out is not None
-            rec = reconstruction_loss(self.reverse, mb.out.logits, mb.out.messages)
+            rec = self._rec_loss(self.reverse, mb.out.logits, mb.out.messages)
             self._record("rec_loss", rec)
             loss = loss + self.rec_weight * rec
         if self.bc_weight > 0:
             assert self.bc is not None
-            bc = bc_loss(self.policy, self.bc)
+            bc = bc_loss(self.policy, self.bc, self._bc_log_probs)
             self._record("bc_loss", bc)
             loss = loss + self.bc_weight * bc
         return loss

@@ -144,6 +144,10 @@ def ppo_loss(
     return loss, stats, mb._replace(out=out)
 
 
+LossFn = Callable[[TeamPolicy, CentralCritic, Minibatch, PPOConfig], tuple[Tensor, dict[str, Tensor], Minibatch]]
+"""``ppo_loss``'s signature."""
+
+
 def ppo_update(
     policy: TeamPolicy,
     critic: CentralCritic,
@@ -154,8 +158,13 @@ def ppo_update(
     cfg: PPOConfig,
     generator: torch.Generator,
     extra_loss: ExtraLoss | None = None,
+    loss_fn: LossFn | None = None,
 ) -> dict[str, float]:
-    """``cfg.epochs`` passes of shuffled B-segment minibatches over the rollout; returns mean stats."""
+    """``cfg.epochs`` passes of shuffled B-segment minibatches over the rollout; returns mean stats.
+
+    ``loss_fn`` replaces ``ppo_loss`` (e.g. its compiled form, algos/compile.py).
+    """
+    loss_fn = ppo_loss if loss_fn is None else loss_fn
     seg = buf.segment_length
     obs = {k: to_segments(v, seg) for k, v in buf.obs.items()}
     actions, old_logp, starts = (to_segments(x, seg) for x in (buf.actions, buf.logp, buf.starts))
@@ -179,7 +188,7 @@ def ppo_update(
                 h0=h0[idx],
                 segments=idx,
             )
-            loss, stats, mb = ppo_loss(policy, critic, mb, cfg)
+            loss, stats, mb = loss_fn(policy, critic, mb, cfg)
             if extra_loss is not None:
                 extra = extra_loss(mb)
                 loss = loss + extra

@@ -10,8 +10,9 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from teamgail.algos.compile import maybe_compile
 from teamgail.algos.normalize import ReturnNormalizer
-from teamgail.algos.ppo import ExtraLoss, PPOConfig, ppo_update
+from teamgail.algos.ppo import ExtraLoss, LossFn, PPOConfig, ppo_loss, ppo_update
 from teamgail.algos.rollout import RolloutBuffer, RolloutCarry, collect_rollout, rollout_length, start_carry
 from teamgail.envs.base import BatchedEnv
 from teamgail.nn.critic import CentralCritic
@@ -49,6 +50,8 @@ class Learner:
     """Iterations done."""
     env_steps: int = 0
     """Transitions collected so far."""
+    loss_fn: LossFn = ppo_loss
+    """The minibatch loss: ``ppo_loss`` or its compiled form (not state: rebuilt, not checkpointed)."""
 
 
 def make_learner(
@@ -58,8 +61,12 @@ def make_learner(
     cfg: PPOConfig,
     seed: int,
     extra_modules: Sequence[nn.Module] = (),
+    compile: bool = False,
 ) -> Learner:
-    """Wire one Adam over policy + critic + ``extra_modules`` (e.g. the reverse model), seed the env and sampler."""
+    """Wire one Adam over policy + critic + ``extra_modules`` (e.g. the reverse model), seed the env and sampler.
+
+    ``compile`` uses ``torch.compile``d ``ppo_loss`` (algos/compile.py).
+    """
     rollout_length(cfg.rollout_steps, env.num_envs, cfg.segment_length)  # fail early on a bad shape
     # Unique parameters in a fixed order (a module shared by two roles is optimised once).
     params = list({id(p): p for m in (policy, critic, *extra_modules) for p in m.parameters()}.values())
@@ -67,7 +74,9 @@ def make_learner(
     optimizer = torch.optim.Adam(params, lr=cfg.lr, eps=cfg.adam_eps, fused=True)
     generator = torch.Generator().manual_seed(seed)
     carry = start_carry(env, policy, seed)
-    return Learner(env, policy, critic, cfg, params, optimizer, ReturnNormalizer(cfg.gamma), carry, generator)
+    normalizer = ReturnNormalizer(cfg.gamma)
+    loss_fn = maybe_compile(ppo_loss, compile)
+    return Learner(env, policy, critic, cfg, params, optimizer, normalizer, carry, generator, loss_fn=loss_fn)
 
 
 def train_iteration(
@@ -96,7 +105,9 @@ def train_iteration(
     hook_stats = on_rollout(buf) if on_rollout is not None else {}
 
     # 5. PPO epochs over shuffled minibatches of B segments, GAE recomputed with the current critic.
-    ppo_stats = ppo_update(policy, critic, learner.optimizer, learner.params, buf, rewards, cfg, gen, extra_loss)
+    ppo_stats = ppo_update(
+        policy, critic, learner.optimizer, learner.params, buf, rewards, cfg, gen, extra_loss, learner.loss_fn
+    )
 
     # 6. Stats: the thesis metric is the mean number of steps per finished episode.
     learner.iteration += 1

@@ -107,7 +107,8 @@ def _learner_and_reverse(cfg: TrainConfig) -> tuple[Learner, nn.Module | None]:
     reverse = build_reverse(cfg, env.spec)
     # The reverse model joins the one Adam (DESIGN "Losses"); the reference never optimised it without BC.
     extra = () if reverse is None else (reverse,)
-    return make_learner(env, policy, critic, cfg.ppo, cfg.seed, extra_modules=extra), reverse
+    learner = make_learner(env, policy, critic, cfg.ppo, cfg.seed, extra_modules=extra, compile=cfg.compile)
+    return learner, reverse
 
 
 def build_imitation(
@@ -145,6 +146,7 @@ def build_imitation(
         bc=bc,
         bc_weight=cfg.online_bc_weight,
         disc_batch=im.disc_batch,
+        compile=cfg.compile,
     )
 
 

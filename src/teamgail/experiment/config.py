@@ -132,6 +132,9 @@ class TrainConfig:
     """Torch device for the networks (environments always run on the CPU)."""
     torch_threads: int = 1
     """torch intra-op threads (1 is fastest for these small models and lets runs share cores)."""
+    compile: bool = False
+    """torch.compile the minibatch losses: ~1.5x faster updates after about a minute of compilation per process
+    (worth it from ~100 iterations; needs a C++ compiler; results differ from eager in the last float bits)."""
     model: ModelConfig = field(default_factory=ModelConfig)
     """Policy and critic."""
     ppo: PPOConfig = field(default_factory=PPOConfig)

@@ -83,8 +83,11 @@ def train(
         return _run(cfg, run_dir, learner, imitation, progress)
 
 
-def resume(run_dir: Path, progress: bool = False) -> dict[str, Any]:
-    """Continue a killed run from its last checkpoint (or from scratch if it died before the first)."""
+def resume(run_dir: Path, progress: bool = False, compile: bool | None = None) -> dict[str, Any]:
+    """Continue a killed run from its last checkpoint (or from scratch if it died before the first).
+
+    ``compile`` overrides the saved config's (how the run executes, not what it computes).
+    """
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         what = "is not a directory" if run_dir.exists() else "does not exist"
@@ -96,6 +99,8 @@ def resume(run_dir: Path, progress: bool = False) -> dict[str, Any]:
             )
         _remove_stale_temporaries(run_dir)
         cfg = resolve(load_config(run_dir / "config.json"))
+        if compile is not None:
+            cfg = dataclasses.replace(cfg, compile=compile)
         checkpoint = run_dir / "checkpoint.pt"
         state = load_checkpoint(checkpoint) if checkpoint.exists() else None
         learner, imitation = setup_run(cfg, run_dir, state)

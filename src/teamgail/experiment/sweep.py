@@ -62,7 +62,7 @@ def _execute(trial: Trial, status: str) -> dict[str, Any]:
         return _run_expert(trial)
     assert isinstance(trial.config, TrainConfig)
     if status == "interrupted":
-        return run.resume(trial.run_dir)
+        return run.resume(trial.run_dir, compile=trial.config.compile)
     return run.train(trial.config, run_dir=trial.run_dir)
 
 
@@ -95,7 +95,10 @@ def _check_saved_config(trial: Trial) -> None:
     want = resolve(trial.config)  # type: ignore[arg-type]
     if want.demos is not None:
         want = dataclasses.replace(want, demos=str(Path(want.demos).resolve()))
-    if to_dict(resolve(load_config(trial.run_dir / "config.json"))) != to_dict(want):
+    saved = resolve(load_config(trial.run_dir / "config.json"))
+    # How a run executes is not what it is: a spec may switch these on or off for runs already started.
+    runtime = {"compile": want.compile, "torch_threads": want.torch_threads}
+    if to_dict(dataclasses.replace(saved, **runtime)) != to_dict(want):
         raise TeamGailError(
             f"{trial.run_dir} holds a run of a different config than the spec's; delete it or rename the spec."
         )
@@ -204,6 +207,17 @@ def _write_report(spec: SweepSpec, results: dict[str, dict[str, Any]]) -> dict[s
     return report
 
 
+def with_compile(spec: SweepSpec) -> SweepSpec:
+    """The spec with ``compile`` on for every train trial (a runtime switch: run identities are unchanged)."""
+    trials = tuple(
+        dataclasses.replace(t, config=dataclasses.replace(t.config, compile=True))
+        if isinstance(t.config, TrainConfig)
+        else t
+        for t in spec.trials
+    )
+    return dataclasses.replace(spec, trials=trials)
+
+
 def sweep_command(
     path: Path,
     backend: Literal["local", "ray"],
@@ -215,9 +229,12 @@ def sweep_command(
     dry_run: bool,
     progress: bool,
     only: Sequence[str] = (),
+    compile: bool = False,
 ) -> str:
     """``teamgail sweep``: load the spec, list it (dry run) or run it; the text to print."""
     spec = load_spec(path, results=results, iterations_override=iterations_override)
+    if compile:
+        spec = with_compile(spec)
     if dry_run:
         chosen = select(spec, tuple(only))
         rows = [f"{t.status():11s} {t.label}  ->  {t.run_dir}" for t in spec.trials if t.label in chosen]

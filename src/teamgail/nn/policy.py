@@ -206,7 +206,10 @@ class TeamPolicy(nn.Module):
         xs = [g.map(_encode, obs_seq[name]) for name, g in self.groups.items()]
         hs = [h0[:, sl] for sl in self._slices]
         keep = (~starts).to(h0.dtype)[:, :, None, None]
-        any_start = starts.any(dim=1).tolist()
+        # Skipping the multiply where no segment starts saves ops in eager mode; a compiled graph
+        # fuses it instead, and a data-dependent branch would break the graph.
+        compiling = torch.compiler.is_compiling()
+        any_start = [True] * starts.shape[0] if compiling else starts.any(dim=1).tolist()
         outs: list[list[Tensor]] = [[] for _ in groups]
         for t in range(starts.shape[0]):
             for k, g in enumerate(groups):

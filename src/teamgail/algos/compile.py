@@ -1,0 +1,35 @@
+"""Opt-in ``torch.compile`` of the per-minibatch losses (PPO, reconstruction, BC), the hot path of an update.
+
+An update is bound by per-operation overhead on CPU (docs/performance.md): hundreds of tiny ops per
+minibatch. Compiling the loss functions fuses their forward and backward into a few kernels, at the
+cost of about a minute of compilation per process. The networks themselves are not wrapped, so
+state dicts and checkpoints are identical with and without compilation.
+"""
+
+from __future__ import annotations
+
+import shutil
+from collections.abc import Callable
+from typing import TypeVar
+
+import torch
+
+from teamgail.errors import TeamGailError
+
+F = TypeVar("F", bound=Callable[..., object])
+
+_COMPILERS = ("c++", "g++", "clang++", "cl")
+
+
+def check_compiler() -> None:
+    """Raise a one-sentence TeamGailError when no C++ compiler is on PATH (inductor's CPU backend needs one)."""
+    if not any(shutil.which(c) for c in _COMPILERS):
+        raise TeamGailError("compile needs a C++ compiler (g++ or clang++) on PATH; install one or run without it.")
+
+
+def maybe_compile(fn: F, enabled: bool) -> F:
+    """``fn`` itself, or ``torch.compile(fn)`` with static shapes (every minibatch has the same shape)."""
+    if not enabled:
+        return fn
+    check_compiler()
+    return torch.compile(fn, dynamic=False)  # type: ignore[return-value]

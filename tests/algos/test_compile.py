@@ -1,0 +1,59 @@
+"""The opt-in torch.compile path: same losses, gradients and updates as eager, and a one-line error without g++."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+
+from teamgail.algos import compile as compile_mod
+from teamgail.algos import train_iteration
+from teamgail.algos.ppo import PPOConfig
+from teamgail.data.collect import collect_demonstrations
+from teamgail.errors import TeamGailError
+from teamgail.experiment.build import build_run
+from teamgail.experiment.config import ImitationConfig, ModelConfig, TrainConfig, resolve
+
+# Every compiled loss in one small run: PPO, reconstruction (λ1) and online BC (λ2).
+TINY = TrainConfig(
+    env="pcp-5x5",
+    method="ours",
+    num_envs=4,
+    model=ModelConfig(hidden=8, critic_hidden=8),
+    ppo=PPOConfig(rollout_steps=64, segment_length=2, segments_per_minibatch=4, epochs=1),
+    imitation=ImitationConfig(demo_steps=200, bc="online", bc_weight=0.3, bc_segments=4, disc_lr=1e-3),
+)
+
+
+def _one_iteration(compile: bool) -> tuple[dict[str, float], dict[str, torch.Tensor]]:
+    cfg = resolve(dataclasses.replace(TINY, compile=compile))
+    demos = collect_demonstrations(cfg.env, cfg.imitation.demo_steps, 0)
+    learner, imitation = build_run(cfg, demos)
+    assert imitation is not None
+    stats = train_iteration(learner, **imitation.hooks())
+    stats.update(imitation.pop_stats())
+    params = {f"policy.{k}": v.detach().clone() for k, v in learner.policy.state_dict().items()}
+    params.update({f"critic.{k}": v.detach().clone() for k, v in learner.critic.state_dict().items()})
+    return stats, params
+
+
+def test_compiled_update_matches_eager() -> None:
+    eager_stats, eager_params = _one_iteration(compile=False)
+    comp_stats, comp_params = _one_iteration(compile=True)
+    for key in ("policy_loss", "value_loss", "entropy", "approx_kl", "rec_loss", "bc_loss", "grad_norm"):
+        assert comp_stats[key] == pytest.approx(eager_stats[key], rel=1e-4, abs=1e-6), key
+    assert eager_params.keys() == comp_params.keys()
+    moved = 0
+    for name, p in eager_params.items():
+        torch.testing.assert_close(comp_params[name], p, rtol=1e-4, atol=1e-5, msg=name)
+        moved += 1
+    assert moved > 0
+
+
+def test_compile_without_a_cpp_compiler_is_one_sentence(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(compile_mod.shutil, "which", lambda name: None)
+    with pytest.raises(TeamGailError, match="C\\+\\+ compiler"):
+        compile_mod.maybe_compile(lambda x: x, enabled=True)
+    f = compile_mod.maybe_compile(len, enabled=False)
+    assert f is len  # off: the function itself, no compiler needed
