@@ -16,11 +16,12 @@ from teamgail.analysis.curves import plot_learning_curves, read_eval_curve
 from teamgail.analysis.plots import find_runs, plot_results
 from teamgail.experts.registry import THESIS_TABLE2
 
-SWEEP_FIGURES: dict[str, tuple[list[str], list[str]]] = {
-    "fig2": (["fig2"], []),
-    "disc-lr-and-control": (["fig2", "disc-lr", "control"], ["pcp-5x5"]),
+SWEEP_FIGURES: dict[str, tuple[list[str], list[str], list[str]]] = {
+    "fig2": (["fig2"], [], []),
+    "disc-lr-and-control": (["fig2", "disc-lr", "control"], [], ["ours", "disc-lr-1e-3", "control"]),
+    "fig3": (["fig3"], [], []),
 }
-"""docs/figures/<name>: (the results/<spec> dirs drawn together, the env panels; [] = all)."""
+"""docs/figures/<name>: (the results/<spec> dirs drawn together, the env panels, the lines; [] = all)."""
 
 RANDOM_PLAY = {"pp-5x5": 19.84, "pcp-5x5": 38.90}
 """Exact random-play episode lengths (tests/envs/test_contract.py computes them from the rules)."""
@@ -51,11 +52,13 @@ def main() -> None:
 
     print()
     print(sweep_table(root))
-    for name, (specs, envs) in SWEEP_FIGURES.items():
+    for name, (specs, envs, lines) in SWEEP_FIGURES.items():
         dirs = [root / spec for spec in specs if (root / spec).is_dir()]
         if dirs:
-            present = {r.env for d in dirs for r in find_runs(d)}
-            for path in plot_results(dirs, out / name, envs=[e for e in envs if e in present]):
+            runs = [r for d in dirs for r in find_runs(d)]
+            keep_envs = [e for e in envs if e in {r.env for r in runs}]
+            keep_lines = [x for x in lines if x in {r.label for r in runs}]
+            for path in plot_results(dirs, out / name, envs=keep_envs, lines=keep_lines):
                 print(f"wrote {path}")
 
 

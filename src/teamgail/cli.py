@@ -299,6 +299,7 @@ def plot(
     results_dirs: Annotated[tuple[Path, ...], tyro.conf.Positional],
     out: Path | None = None,
     envs: tuple[str, ...] = (),
+    lines: tuple[str, ...] = (),
     experts: Path | None = None,
     n_boot: int = 10000,
 ) -> None:
@@ -308,6 +309,7 @@ def plot(
         results_dirs: Directories of run directories (a sweep's results, or results/); several are drawn together.
         out: Output directory (default: the results directory; required with several).
         envs: Only these env panels (default: every env with runs).
+        lines: Only these legend entries, i.e. a sweep's variant names (default: all), e.g. ours control.
         experts: Results of the table2 spec: measured expert levels instead of thesis Table 2.
         n_boot: Bootstrap resamples for the 95% confidence intervals.
     """
@@ -318,7 +320,9 @@ def plot(
         raise TeamGailError("give a results directory, e.g. `teamgail plot results/fig2`.")
     if out is None and len(results_dirs) > 1:
         raise TeamGailError("several results directories need --out DIR for the figure and table.")
-    for path in plot_results(results_dirs, out or results_dirs[0], experts=experts, n_boot=n_boot, envs=envs):
+    for path in plot_results(
+        results_dirs, out or results_dirs[0], experts=experts, n_boot=n_boot, envs=envs, lines=lines
+    ):
         print(f"wrote {path}")
 
 

@@ -134,3 +134,11 @@ def test_several_results_dirs_draw_together_and_envs_filter(tmp_path: Path, caps
     with pytest.raises(SystemExit):
         main(["plot", str(tmp_path / "fig2"), str(tmp_path / "lr")])
     assert "need --out" in capsys.readouterr().err
+    # --lines keeps only some legend entries
+    _run(tmp_path / "fig2", "pcp-5x5", "rl", 0, [30.0, 25.0])
+    out = str(tmp_path / "l")
+    main(["plot", str(tmp_path / "fig2"), str(tmp_path / "lr"), "--out", out, "--lines", "ours", "disc-lr-1e-3"])
+    with open(tmp_path / "l" / "results.csv", newline="") as f:
+        assert {r["label"] for r in csv.DictReader(f)} == {"ours", "disc-lr-1e-3"}
+    with pytest.raises(TeamGailError, match="no evaluated runs labelled nope"):
+        plot_results(tmp_path / "fig2", tmp_path / "o", lines=["nope"])

@@ -256,11 +256,13 @@ def plot_results(
     n_boot: int = 10_000,
     seed: int = 0,
     envs: Sequence[str] = (),
+    lines: Sequence[str] = (),
 ) -> list[Path]:
     """Figure ``curves.png`` + ``results.md`` / ``results.csv`` (or the expert table) in ``out``.
 
     ``results_dir``: one results directory or several (their runs are drawn together, e.g. a spec
-    and the spec that adds one arm to it); ``envs``: only these env panels (default: all).
+    and the spec that adds one arm to it); ``envs``: only these env panels, ``lines``: only these
+    legend entries (a sweep's variant names; default: all of each).
     """
     dirs = [Path(results_dir)] if isinstance(results_dir, (str, Path)) else [Path(d) for d in results_dir]
     if not dirs:
@@ -272,6 +274,11 @@ def plot_results(
         if unknown:
             raise TeamGailError(f"no evaluated runs of {', '.join(unknown)} in {', '.join(map(str, dirs))}.")
         runs = [r for r in runs if r.env in envs]
+    if lines:
+        unknown = sorted(set(lines) - {r.label for r in runs})
+        if unknown:
+            raise TeamGailError(f"no evaluated runs labelled {', '.join(unknown)} in {', '.join(map(str, dirs))}.")
+        runs = [r for r in runs if r.label in lines]
     out.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
     if not runs:
