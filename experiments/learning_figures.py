@@ -70,8 +70,8 @@ def sweep_table(root: Path, last: int = 5) -> str:
     ]
     for spec in sorted(p for p in root.iterdir() if (p / "sweep.json").exists()):
         for run in sorted(spec.glob("*/*/seed*")):
-            if not (run / "trial.json").exists():
-                continue
+            if not (run / "trial.json").exists() or not (run / "metrics.csv").exists():
+                continue  # not a trial, or one that has not logged an iteration yet
             trial = json.loads((run / "trial.json").read_text())
             x, y = read_eval_curve(run)
             if not len(y):
