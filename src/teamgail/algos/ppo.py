@@ -158,13 +158,12 @@ def ppo_update(
     cfg: PPOConfig,
     generator: torch.Generator,
     extra_loss: ExtraLoss | None = None,
-    loss_fn: LossFn | None = None,
+    loss_fn: LossFn = ppo_loss,
 ) -> dict[str, float]:
     """``cfg.epochs`` passes of shuffled B-segment minibatches over the rollout; returns mean stats.
 
     ``loss_fn`` replaces ``ppo_loss`` (e.g. its compiled form, algos/compile.py).
     """
-    loss_fn = ppo_loss if loss_fn is None else loss_fn
     seg = buf.segment_length
     obs = {k: to_segments(v, seg) for k, v in buf.obs.items()}
     actions, old_logp, starts = (to_segments(x, seg) for x in (buf.actions, buf.logp, buf.starts))
