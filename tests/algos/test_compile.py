@@ -43,12 +43,9 @@ def test_compiled_update_matches_eager() -> None:
     comp_stats, comp_params = _one_iteration(compile=True)
     for key in ("policy_loss", "value_loss", "entropy", "approx_kl", "rec_loss", "bc_loss", "grad_norm"):
         assert comp_stats[key] == pytest.approx(eager_stats[key], rel=1e-4, abs=1e-6), key
-    assert eager_params.keys() == comp_params.keys()
-    moved = 0
+    assert eager_params and eager_params.keys() == comp_params.keys()
     for name, p in eager_params.items():
         torch.testing.assert_close(comp_params[name], p, rtol=1e-4, atol=1e-5, msg=name)
-        moved += 1
-    assert moved > 0
 
 
 def test_compile_without_a_cpp_compiler_is_one_sentence(monkeypatch: pytest.MonkeyPatch) -> None:

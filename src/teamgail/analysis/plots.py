@@ -15,7 +15,7 @@ import csv
 import io
 import json
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -249,6 +249,17 @@ def _csv(rows: list[dict]) -> str:
     return buf.getvalue()
 
 
+def _keep(runs: list[RunCurve], wanted: Sequence[str], key: Callable[[RunCurve], str], what: str) -> list[RunCurve]:
+    """The runs whose ``key`` is in ``wanted`` (all when empty); an error naming the absent ones ({} in ``what``)."""
+    if not wanted:
+        return runs
+    unknown = sorted(set(wanted) - {key(r) for r in runs})
+    if unknown:
+        head, _, tail = what.partition("{}")  # not str.format: a directory name may hold braces
+        raise TeamGailError(f"no evaluated runs {head}{', '.join(unknown)}{tail}.")
+    return [r for r in runs if key(r) in wanted]
+
+
 def plot_results(
     results_dir: Path | Sequence[Path],
     out: Path,
@@ -269,16 +280,9 @@ def plot_results(
         raise TeamGailError("give at least one results directory.")
     out = Path(out)
     runs = [r for d in dirs for r in find_runs(d)]
-    if envs:
-        unknown = sorted(set(envs) - {r.env for r in runs})
-        if unknown:
-            raise TeamGailError(f"no evaluated runs of {', '.join(unknown)} in {', '.join(map(str, dirs))}.")
-        runs = [r for r in runs if r.env in envs]
-    if lines:
-        unknown = sorted(set(lines) - {r.label for r in runs})
-        if unknown:
-            raise TeamGailError(f"no evaluated runs labelled {', '.join(unknown)} in {', '.join(map(str, dirs))}.")
-        runs = [r for r in runs if r.label in lines]
+    where = ", ".join(map(str, dirs))
+    runs = _keep(runs, envs, lambda r: r.env, f"of {{}} in {where}")
+    runs = _keep(runs, lines, lambda r: r.label, f"labelled {{}} in {where}")
     out.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
     if not runs:
