@@ -105,6 +105,8 @@ def test_bad_specs_fail_with_one_clear_error(tmp_path: Path, body: str, needle: 
         ("table2", 9),
         ("grid", 864),
         ("disc_lr", 9),
+        ("control", 9),
+        ("policy_lr", 9),
     ],
 )
 def test_checked_in_specs_validate(tmp_path: Path, name: str, trials: int) -> None:
