@@ -1,0 +1,30 @@
+"""The quickstart (`make run`) end to end on a tiny budget: report, curve, GIFs; a rerun resumes."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import imageio.v3 as iio
+
+from teamgail.experiment.showcase import QUICKSTART_ENV, run_quickstart
+
+
+def test_quickstart_writes_the_report_its_figures_and_resumes(tmp_path: Path) -> None:
+    out = tmp_path / "qs"
+    report = run_quickstart(out, iterations=1, episodes=12, steps=300)
+    text = report.read_text()
+    for row in ("| learned team (ours) |", "| expert heuristic |", "| random team |", "| thesis Table 2 expert |"):
+        assert row in text
+    assert "| 12 |" in text  # the episode counts of the evaluations
+    for name in ("learning-curve.png", f"learned-{QUICKSTART_ENV}.gif", f"expert-{QUICKSTART_ENV}.gif"):
+        assert f"({name})" in text and (out / name).stat().st_size > 0
+    frames = iio.imread(out / f"learned-{QUICKSTART_ENV}.gif", index=None)
+    assert frames.ndim == 4 and frames.shape[0] >= 2  # an episode: the start and at least one step
+    assert iio.imread(out / "learning-curve.png").ndim == 3
+    summary = json.loads((out / "run-ours" / "summary.json").read_text())
+    assert summary["iterations"] == 1
+
+    mtime = (out / "run-ours" / "checkpoint.pt").stat().st_mtime_ns
+    run_quickstart(out, iterations=1, episodes=12, steps=300)  # rerunning resumes: nothing is retrained
+    assert (out / "run-ours" / "checkpoint.pt").stat().st_mtime_ns == mtime
