@@ -1,0 +1,108 @@
+"""Benchmark: where one PPO iteration's time goes (cProfile): collect, discriminator, losses, backward, optimiser.
+
+.venv/bin/python bench/profile_iteration.py [--method ours] [--preset easy] [--compile]
+    [--compile-mode max-autotune-no-cudagraphs]
+
+Builds the run exactly as `teamgail train` does (``build_run``), runs one warm-up iteration (it
+compiles, if asked), times ``--repeat`` more without the profiler (their median is the figure to
+compare), then profiles one and prints the cumulative seconds of each part and
+the number and total time of the GEMM calls (the matmuls are few and small; the rest is per-call
+overhead). ``--compile-mode`` passes a ``torch.compile`` mode (the project uses the default; the
+option exists to measure the alternatives) by replacing ``maybe_compile`` in this process only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import pstats
+import statistics
+import time
+
+import torch
+
+PARTS = {
+    "collect (rollout, eager)": ("collect_rollout",),
+    "rewards from the discriminator": ("reward_fn",),
+    "discriminator steps": ("on_rollout",),
+    "PPO loss forward (per minibatch)": ("ppo_loss",),
+    "L_R + L_BC forward (per minibatch)": ("extra_loss",),
+    "backward (policy and discriminator)": ("backward",),
+    "Adam steps (policy and discriminator)": ("step",),
+    "grad-norm clipping": ("clip_grad_norm_",),
+}
+"""Label → function names whose cumulative time is reported (the first match per file wins)."""
+
+
+def _patch_mode(mode: str) -> None:
+    """Make every ``maybe_compile`` in the training modules use ``torch.compile(mode=mode)``."""
+    import teamgail.algos.compile as compile_mod
+    import teamgail.algos.imitation as imitation_mod
+    import teamgail.algos.trainer as trainer_mod
+
+    def maybe_compile(fn, enabled):  # type: ignore[no-untyped-def]
+        return torch.compile(fn, dynamic=False, mode=mode) if enabled else fn
+
+    for mod in (compile_mod, imitation_mod, trainer_mod):
+        mod.maybe_compile = maybe_compile  # type: ignore[assignment]
+
+
+def _cumulative(stats: pstats.Stats, name: str, path_part: str = "") -> tuple[int, float]:
+    """(calls, cumulative seconds) of the function ``name``, summed over the files matching ``path_part``."""
+    calls, total = 0, 0.0
+    for (path, _, func), (_, nc, _, ct, _) in stats.stats.items():  # type: ignore[attr-defined]
+        if func == name and path_part in path:
+            calls, total = calls + nc, total + ct
+    return calls, total
+
+
+def main() -> None:
+    """Parse the flags, build the run, profile one iteration, print the split."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--method", choices=["rl", "ours"], default="ours")
+    parser.add_argument("--preset", choices=["easy", "medium"], default="easy")
+    parser.add_argument("--compile", action="store_true", help="torch.compile the losses (TrainConfig.compile)")
+    parser.add_argument("--compile-mode", default=None, help="a torch.compile mode (default: the project's)")
+    parser.add_argument("--repeat", type=int, default=4, help="unprofiled iterations timed before the profiled one")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    if args.compile_mode:
+        _patch_mode(args.compile_mode)
+
+    from teamgail.algos import train_iteration
+    from teamgail.data.collect import collect_demonstrations
+    from teamgail.experiment.build import build_run
+    from teamgail.experiment.config import TrainConfig, resolve
+
+    env_id = "pp-5x5" if args.preset == "easy" else "pcp-10x10"
+    cfg = resolve(TrainConfig(env=env_id, method=args.method, seed=0, compile=args.compile))
+    demos = collect_demonstrations(env_id, cfg.imitation.demo_steps, 0) if args.method == "ours" else None
+    learner, imitation = build_run(cfg, demos)
+    hooks = imitation.hooks() if imitation is not None else {}
+    t0 = time.perf_counter()
+    train_iteration(learner, **hooks)
+    print(f"warm-up iteration {time.perf_counter() - t0:.1f} s")
+    times = [train_iteration(learner, **hooks)["time_iteration"] for _ in range(max(args.repeat, 1))]
+    print(f"median of {len(times)} unprofiled iterations: {statistics.median(times):.2f} s/iteration")
+    profile = cProfile.Profile()
+    profile.enable()
+    out = train_iteration(learner, **hooks)
+    profile.disable()
+    stats = pstats.Stats(profile)
+    total = out["time_iteration"]
+    print(f"{args.method} {args.preset} ({env_id}) compile={args.compile} mode={args.compile_mode or 'default'}:")
+    collect, update = out["time_collect"], out["time_update"]
+    print(f"  iteration {total:.2f} s under the profiler (collect {collect:.2f}, update {update:.2f})")
+    where = {"step": "optim", "backward": "_tensor", "clip_grad_norm_": "clip_grad"}
+    for label, names in PARTS.items():
+        calls, secs = _cumulative(stats, names[0], where.get(names[0], "teamgail"))
+        if calls:
+            print(f"  {label:38s} {secs:6.2f} s  {secs / total:5.1%}  ({calls} calls)")
+    for op in ("addmm", "mm", "bmm"):
+        calls, secs = _cumulative(stats, f"<built-in method torch.{op}>")
+        if calls:
+            print(f"  GEMM torch.{op:5s} {calls:6d} calls  {secs:5.2f} s  ({secs / calls * 1e6:.0f} µs each)")
+
+
+if __name__ == "__main__":
+    main()
