@@ -20,6 +20,7 @@ SWEEP_FIGURES: dict[str, tuple[list[str], list[str], list[str]]] = {
     "fig2": (["fig2"], [], []),
     "disc-lr-and-control": (["fig2", "disc-lr", "control"], [], ["ours", "disc-lr-1e-3", "control"]),
     "fig3": (["fig3"], [], []),
+    "policy-lr": (["disc-lr", "policy-lr"], ["pp-5x5", "pcp-5x5", "fc-5x5"], []),
 }
 """docs/figures/<name>: (the results/<spec> dirs drawn together, the env panels, the lines; [] = all)."""
 
