@@ -107,6 +107,7 @@ def test_bad_specs_fail_with_one_clear_error(tmp_path: Path, body: str, needle: 
         ("disc_lr", 9),
         ("control", 9),
         ("policy_lr", 9),
+        ("reward", 9),
     ],
 )
 def test_checked_in_specs_validate(tmp_path: Path, name: str, trials: int) -> None:
