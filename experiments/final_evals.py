@@ -74,8 +74,9 @@ def table(root: Path, specs: list[str] | None, episodes: int) -> str:
         "|---|---|---|---|---|---|---|---|",
     ]
     for (spec, variant, env), rows in sorted(groups.items()):
-        means = np.array([r["mean_steps"] for _, r in sorted(rows, key=lambda x: x[0])])
-        per_seed = ", ".join(f"s{s}: {r['mean_steps']:.2f}" for s, r in sorted(rows, key=lambda x: x[0]))
+        rows.sort(key=lambda x: x[0])
+        means = np.array([r["mean_steps"] for _, r in rows])
+        per_seed = ", ".join(f"s{s}: {r['mean_steps']:.2f}" for s, r in rows)
         se = f" ± {means.std(ddof=1) / math.sqrt(len(means)):.2f}" if len(means) > 1 else ""
         factor = TARGET_FACTORS.get(env)
         target = factor * THESIS_TABLE2[env][0] if factor else None
