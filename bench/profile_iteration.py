@@ -22,16 +22,16 @@ import time
 import torch
 
 PARTS = {
-    "collect (rollout, eager)": ("collect_rollout",),
-    "rewards from the discriminator": ("reward_fn",),
-    "discriminator steps": ("on_rollout",),
-    "PPO loss forward (per minibatch)": ("ppo_loss",),
-    "L_R + L_BC forward (per minibatch)": ("extra_loss",),
-    "backward (policy and discriminator)": ("backward",),
-    "Adam steps (policy and discriminator)": ("step",),
-    "grad-norm clipping": ("clip_grad_norm_",),
+    "collect (rollout, eager)": ("collect_rollout", "teamgail"),
+    "rewards from the discriminator": ("reward_fn", "teamgail"),
+    "discriminator steps": ("on_rollout", "teamgail"),
+    "PPO loss forward (per minibatch)": ("ppo_loss", "teamgail"),
+    "L_R + L_BC forward (per minibatch)": ("extra_loss", "teamgail"),
+    "backward (policy and discriminator)": ("backward", "_tensor"),
+    "Adam steps (policy and discriminator)": ("step", "optim"),
+    "grad-norm clipping": ("clip_grad_norm_", "clip_grad"),
 }
-"""Label → function names whose cumulative time is reported (the first match per file wins)."""
+"""Label → (function name, a part of its file's path) whose cumulative time is reported."""
 
 
 def _patch_mode(mode: str) -> None:
@@ -93,9 +93,8 @@ def main() -> None:
     print(f"{args.method} {args.preset} ({env_id}) compile={args.compile} mode={args.compile_mode or 'default'}:")
     collect, update = out["time_collect"], out["time_update"]
     print(f"  iteration {total:.2f} s under the profiler (collect {collect:.2f}, update {update:.2f})")
-    where = {"step": "optim", "backward": "_tensor", "clip_grad_norm_": "clip_grad"}
-    for label, names in PARTS.items():
-        calls, secs = _cumulative(stats, names[0], where.get(names[0], "teamgail"))
+    for label, (name, path_part) in PARTS.items():
+        calls, secs = _cumulative(stats, name, path_part)
         if calls:
             print(f"  {label:38s} {secs:6.2f} s  {secs / total:5.1%}  ({calls} calls)")
     for op in ("addmm", "mm", "bmm"):
