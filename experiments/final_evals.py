@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from teamgail.atomic import write_text
 from teamgail.experiment.replay import evaluate_run
 from teamgail.experts.registry import THESIS_TABLE2
 
@@ -45,11 +46,11 @@ def final_eval(run: Path, episodes: int) -> dict | None:
         "eval_seed": EVAL_SEED,
         "mean_steps": stats.mean,
         "std_steps": stats.std,
-        "sem_steps": stats.std / math.sqrt(stats.episodes),
+        "sem_steps": stats.sem,
         "success_rate": stats.success_rate,
         "env_steps": summary["env_steps"],
     }
-    cache.write_text(json.dumps(record, indent=2) + "\n")
+    write_text(cache, json.dumps(record, indent=2) + "\n")  # atomic: a killed evaluation leaves no half file
     return record
 
 
@@ -96,6 +97,10 @@ def main() -> None:
     parser.add_argument("--specs", nargs="*", help="results/<spec> names to include (default: all sweeps)")
     parser.add_argument("--results", type=Path, default=Path("results"), help="the results root")
     args = parser.parse_args()
+    if args.episodes < 2:
+        parser.error(f"--episodes must be at least 2 (a standard error needs two), got {args.episodes}")
+    if not args.results.is_dir():
+        parser.error(f"results directory {args.results} does not exist")
     print(table(args.results, args.specs, args.episodes))
 
 
