@@ -21,6 +21,11 @@ SWEEP_FIGURES: dict[str, tuple[list[str], list[str], list[str]]] = {
     "disc-lr-and-control": (["fig2", "disc-lr", "control"], [], ["ours", "disc-lr-1e-3", "control"]),
     "fig3": (["fig3"], [], []),
     "policy-lr": (["disc-lr", "policy-lr"], ["pp-5x5", "pcp-5x5", "fc-5x5"], []),
+    # Figs. 4-6 on the 5x5 settings: their default arm (mixed discriminator, reconstruction on, no BC)
+    # is fig2's `ours` run, the same config and seed, so it is drawn from fig2 rather than rerun.
+    "fig4": (["fig4", "fig2"], ["pp-5x5", "pcp-5x5", "fc-5x5"], ["local", "central", "ours"]),
+    "fig5": (["fig5", "fig2"], ["pp-5x5", "pcp-5x5", "fc-5x5"], ["no-reconstruction", "ours"]),
+    "fig6": (["fig6", "fig2"], ["pp-5x5", "pcp-5x5", "fc-5x5"], ["bc-pretrain", "bc-online", "ours"]),
 }
 """docs/figures/<name>: (the results/<spec> dirs drawn together, the env panels, the lines; [] = all)."""
 
@@ -54,13 +59,17 @@ def main() -> None:
     print()
     print(sweep_table(root))
     for name, (specs, envs, lines) in SWEEP_FIGURES.items():
+        if not (root / specs[0]).is_dir():
+            continue  # the figure's own spec has not been run yet
         dirs = [root / spec for spec in specs if (root / spec).is_dir()]
-        if dirs:
-            runs = [r for d in dirs for r in find_runs(d)]
-            keep_envs = [e for e in envs if e in {r.env for r in runs}]
-            keep_lines = [x for x in lines if x in {r.label for r in runs}]
-            for path in plot_results(dirs, out / name, envs=keep_envs, lines=keep_lines):
-                print(f"wrote {path}")
+        runs = [r for d in dirs for r in find_runs(d)]
+        own = {r.env for r in find_runs(dirs[0])}  # only the panels the figure's own spec has runs in
+        keep_envs = [e for e in envs if e in own]
+        if envs and not keep_envs:
+            continue
+        keep_lines = [x for x in lines if x in {r.label for r in runs}]
+        for path in plot_results(dirs, out / name, envs=keep_envs, lines=keep_lines):
+            print(f"wrote {path}")
 
 
 def sweep_table(root: Path, last: int = 5) -> str:
