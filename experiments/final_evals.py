@@ -24,6 +24,7 @@ import numpy as np
 
 from teamgail.atomic import write_text
 from teamgail.experiment.replay import evaluate_run
+from teamgail.experiment.shared import data_dir
 from teamgail.experts.registry import THESIS_TABLE2
 
 EVAL_SEED = 12345
@@ -34,6 +35,7 @@ steps without BC, ≤ 1.3× on pcp-10x10 with online BC at 800k."""
 
 def final_eval(run: Path, episodes: int) -> dict | None:
     """The cached (or freshly computed) evaluation of ``run``'s final checkpoint; None if unavailable."""
+    run = data_dir(run)  # a trial standing on another spec's run shares that run's evaluation
     cache = run / f"final-eval-{episodes}.json"
     if cache.exists():
         return json.loads(cache.read_text())
@@ -67,7 +69,7 @@ def table(root: Path, specs: list[str] | None, episodes: int) -> str:
             if record is None:
                 continue
             trial = json.loads((run / "trial.json").read_text())
-            env = json.loads((run / "config.json").read_text())["env"]
+            env = json.loads((data_dir(run) / "config.json").read_text())["env"]
             groups[(spec.name, trial["variant"], env)].append((trial["seed"], record))
     lines = [
         f"| spec | variant | env | env steps | final mean steps/episode per seed ({episodes} episodes each) "

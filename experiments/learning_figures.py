@@ -14,6 +14,7 @@ from pathlib import Path
 
 from teamgail.analysis.curves import plot_learning_curves, read_eval_curve
 from teamgail.analysis.plots import find_runs, plot_results
+from teamgail.experiment.shared import data_dir
 from teamgail.experts.registry import THESIS_TABLE2
 
 SWEEP_FIGURES: dict[str, tuple[list[str], list[str], list[str]]] = {
@@ -21,11 +22,10 @@ SWEEP_FIGURES: dict[str, tuple[list[str], list[str], list[str]]] = {
     "disc-lr-and-control": (["fig2", "disc-lr", "control"], [], ["ours", "disc-lr-1e-3", "control"]),
     "fig3": (["fig3"], [], []),
     "policy-lr": (["disc-lr", "policy-lr"], ["pp-5x5", "pcp-5x5", "fc-5x5"], []),
-    # Figs. 4-6 on the 5x5 settings: their default arm (mixed discriminator, reconstruction on, no BC)
-    # is fig2's `ours` run, the same config and seed, so it is drawn from fig2 rather than rerun.
-    "fig4": (["fig4", "fig2"], ["pp-5x5", "pcp-5x5", "fc-5x5"], ["local", "central", "ours"]),
-    "fig5": (["fig5", "fig2"], ["pp-5x5", "pcp-5x5", "fc-5x5"], ["no-reconstruction", "ours"]),
-    "fig6": (["fig6", "fig2"], ["pp-5x5", "pcp-5x5", "fc-5x5"], ["bc-pretrain", "bc-online", "ours"]),
+    # Figs. 4-6: their default arms stand on fig2's / fig3's runs of the same config (spec `reuse`).
+    "fig4": (["fig4"], [], []),
+    "fig5": (["fig5"], [], []),
+    "fig6": (["fig6"], [], []),
 }
 """docs/figures/<name>: (the results/<spec> dirs drawn together, the env panels, the lines; [] = all)."""
 
@@ -80,14 +80,17 @@ def sweep_table(root: Path, last: int = 5) -> str:
     ]
     for spec in sorted(p for p in root.iterdir() if (p / "sweep.json").exists()):
         for run in sorted(spec.glob("*/*/seed*")):
-            if not (run / "trial.json").exists() or not (run / "metrics.csv").exists():
+            src = data_dir(run)  # a shared trial (reuse): the run it stands on
+            if not (run / "trial.json").exists() or not (src / "metrics.csv").exists():
                 continue  # not a trial, or one that has not logged an iteration yet
             trial = json.loads((run / "trial.json").read_text())
-            x, y = read_eval_curve(run)
+            x, y = read_eval_curve(src)
             if not len(y):
                 continue
-            env = trial["point"].get("env", json.loads((run / "config.json").read_text())["env"])
-            done = "yes" if (run / "summary.json").exists() else "no"
+            env = trial["point"].get("env", json.loads((src / "config.json").read_text())["env"])
+            done = "yes" if (src / "summary.json").exists() else "no"
+            if src != run:
+                done += f" (= {src.relative_to(root.resolve()).parts[0]})"
             lines.append(
                 f"| {spec.name} | {trial['variant']} | {env} | {trial['seed']} | {int(x[-1]):,} | {y[-1]:.2f} | "
                 f"{y[-last:].mean():.2f} | {y.min():.2f} | {done} |"

@@ -258,6 +258,17 @@ def test_progress_counts_iterations_from_the_metrics_files(tmp_path: Path) -> No
     assert (copy.done, copy.failed, copy.total) == (2, 1, 8)
 
 
+def test_progress_totals_the_preset_iterations_of_specs_that_leave_them_unset() -> None:
+    """fig4 sets no iterations (the presets: 500 easy, 200 medium); the bar crashed on None before."""
+    from teamgail.experiment.sweep_progress import SweepProgress
+
+    spec = load_spec(EXPERIMENTS / "fig4.toml")
+    assert all(t.config.iterations is None for t in spec.trials)
+    easy = sum(1 for t in spec.trials if dict(t.point)["env"].endswith("5x5"))
+    with SweepProgress(spec.trials, enabled=False) as bar:
+        assert bar.total == 500 * easy + 200 * (len(spec.trials) - easy)
+
+
 def test_a_trial_another_process_is_running_is_left_alone(tmp_path: Path) -> None:
     pytest.importorskip("fcntl")
     from teamgail.experiment.lock import run_lock

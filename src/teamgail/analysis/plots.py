@@ -6,7 +6,9 @@ and the expert's level as a dashed line (Table 2, or measured by the ``table2`` 
 gives each line's final value (the last evaluation all its seeds reached) with its CI.
 
 A line's label comes from the run's ``trial.json`` (written by the sweep: variant and grid values
-other than ``env``); a run without one (``teamgail train``) is labelled by its method.
+other than ``env``); a run without one (``teamgail train``) is labelled by its method. A trial that
+stands on another spec's identical run (``shared.json``) is drawn from that run's files under its
+own label.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from teamgail.analysis.curves import read_eval_curve
 from teamgail.analysis.stats import bootstrap_ci
 from teamgail.atomic import atomic_path, write_text
 from teamgail.errors import TeamGailError
+from teamgail.experiment.shared import SHARED_FILE, data_dir
 
 _FAMILY_ORDER = {"pp": 0, "pcp": 1, "fc": 2}
 
@@ -77,19 +80,19 @@ def find_runs(results_dir: Path) -> list[RunCurve]:
     if not root.is_dir():
         raise TeamGailError(f"results directory {root} does not exist.")
     runs = []
-    for cfg_path in sorted(root.rglob("config.json")):
-        d = cfg_path.parent
-        if "_ray" in d.relative_to(root).parts or not (d / "metrics.csv").is_file():
+    own = {p.parent for p in root.rglob("config.json")} | {p.parent for p in root.rglob(SHARED_FILE)}
+    for d in sorted(own):
+        src = data_dir(d)  # a trial standing on another spec's identical run reads that run's files
+        if "_ray" in d.relative_to(root).parts or not (src / "metrics.csv").is_file():
             continue
         try:
-            cfg = json.loads(cfg_path.read_text())
-            x, y = read_eval_curve(d)
+            cfg = json.loads((src / "config.json").read_text())
+            x, y = read_eval_curve(src)
         except (OSError, ValueError, KeyError, json.JSONDecodeError) as err:
-            raise TeamGailError(f"cannot read the run in {d}: {err}.") from None
+            raise TeamGailError(f"cannot read the run in {src}: {err}.") from None
         if len(x):
-            runs.append(
-                RunCurve(d, str(cfg["env"]), _label(d, cfg), int(cfg["seed"]), x, y, (d / "summary.json").exists())
-            )
+            done = (src / "summary.json").exists()
+            runs.append(RunCurve(d, str(cfg["env"]), _label(d, cfg), int(cfg["seed"]), x, y, done))
     return runs
 
 

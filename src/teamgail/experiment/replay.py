@@ -11,15 +11,17 @@ from teamgail.experiment.build import build_env, build_policy
 from teamgail.experiment.checkpoint import CheckpointError, load_checkpoint
 from teamgail.experiment.config import load_config, resolve
 from teamgail.experiment.evaluate import PolicyController, evaluate_policy
+from teamgail.experiment.shared import data_dir
 from teamgail.experts.evaluate import EpisodeStats
 from teamgail.nn.policy import TeamPolicy
 
 
 def load_run_policy(run_dir: Path) -> tuple[TeamPolicy, object]:
-    """The policy of ``run_dir``'s checkpoint and the run's resolved config."""
+    """The policy of ``run_dir``'s checkpoint and the run's resolved config (a shared trial: its run's)."""
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise TeamGailError(f"run directory {run_dir} does not exist.")
+    run_dir = data_dir(run_dir)
     cfg = resolve(load_config(run_dir / "config.json"))
     state = load_checkpoint(run_dir / "checkpoint.pt")
     env = build_env(cfg, 1, 0)

@@ -6,6 +6,8 @@ A spec (``experiments/fig2.toml``) is parsed with ``tomllib`` (never evaluated):
     kind = "train"                # or "expert": evaluate the expert heuristics (Table 2)
     description = "..."
     seeds = [0, 1, 2]
+    reuse = []                    # e.g. ["fig2"] in fig4.toml: a trial whose config equals a run
+                                  # of those specs stands on it instead of training (experiment.shared)
     [base]                        # TrainConfig overrides shared by every trial (dotted keys or tables)
     iterations = 500
     imitation.bc = "none"
@@ -36,6 +38,7 @@ from typing import Any, Literal
 
 from teamgail.errors import TeamGailError
 from teamgail.experiment.config import TrainConfig, from_dict, resolve
+from teamgail.experiment.shared import data_dir
 
 try:
     import tomllib
@@ -43,7 +46,7 @@ except ModuleNotFoundError:  # Python 3.10: the same parser as a package
     import tomli as tomllib  # type: ignore[no-redef]
 
 Kind = Literal["train", "expert"]
-TOP_KEYS = ("name", "kind", "description", "seeds", "base", "grid", "variants")
+TOP_KEYS = ("name", "kind", "description", "seeds", "base", "grid", "variants", "reuse")
 _SAFE = re.compile(r"^[A-Za-z0-9_.,=+-]+$")
 
 
@@ -79,6 +82,8 @@ class Trial:
     """The trial's config (seed included), validated."""
     run_dir: Path
     """Absolute run directory (a Ray worker's cwd differs from the driver's)."""
+    reuse: tuple[Path, ...] = ()
+    """Absolute results dirs of the specs whose identical runs this trial may stand on (``reuse``)."""
 
     @property
     def label(self) -> str:
@@ -86,10 +91,11 @@ class Trial:
         return " ".join([self.variant, *(f"{k}={_fmt(v)}" for k, v in self.point), f"seed{self.seed}"])
 
     def status(self) -> str:
-        """done (summary.json), interrupted (config.json only) or new."""
-        if (self.run_dir / "summary.json").exists():
+        """done (summary.json), interrupted (config.json only) or new; a shared trial has its run's."""
+        d = data_dir(self.run_dir)
+        if (d / "summary.json").exists():
             return "done"
-        return "interrupted" if (self.run_dir / "config.json").exists() else "new"
+        return "interrupted" if (d / "config.json").exists() else "new"
 
 
 @dataclass(frozen=True)
@@ -144,6 +150,7 @@ def load_spec(path: Path, results: Path = Path("results"), iterations_override: 
     grid = _grid(data.get("grid", {}), f"{where} [grid]")
     variants = _variants(data.get("variants"), where)
     root = (Path(results) / name).resolve()
+    reuse = _reuse(data.get("reuse", []), where, kind, iterations_override, results)
     trials = []
     for vname, vflat in variants:
         both = sorted(set(vflat) & set(grid))
@@ -157,7 +164,7 @@ def load_spec(path: Path, results: Path = Path("results"), iterations_override: 
                     flat["iterations"] = iterations_override
                 cfg = _config(kind, flat, f"{where} [{vname} {_dirname(point)}]")
                 run_dir = root / vname / _dirname(point) / f"seed{seed}"
-                trials.append(Trial(name, kind, vname, point, seed, cfg, run_dir))
+                trials.append(Trial(name, kind, vname, point, seed, cfg, run_dir, reuse))
     return SweepSpec(name, kind, str(data.get("description", "")), root, tuple(trials))
 
 
@@ -186,6 +193,16 @@ def select(spec: SweepSpec, only: list[str] | tuple[str, ...]) -> set[str]:
             known = ", ".join(sorted(offered[key]))
             raise TeamGailError(f"--only {key}={missing[0]} matches no trial of {spec.name}; {key} is one of {known}.")
     return {t.label for t in spec.trials if all(_keys(t)[k] in v for k, v in wanted.items())}
+
+
+def _reuse(names: Any, where: str, kind: Kind, iterations_override: int | None, results: Path) -> tuple[Path, ...]:
+    """``reuse = ["fig2"]`` -> the absolute results dirs of those specs (their smoke-run dirs under an override)."""
+    if not isinstance(names, list) or any(not isinstance(n, str) for n in names):
+        raise TeamGailError(f'{where} reuse must be a list of spec names, e.g. ["fig2"], got {names!r}.')
+    if names and kind == "expert":
+        raise TeamGailError(f"{where} evaluates experts; reuse applies to training specs only.")
+    suffix = "" if iterations_override is None else f"@it{iterations_override}"
+    return tuple((Path(results) / f"{_safe(n, f'{where} reuse')}{suffix}").resolve() for n in names)
 
 
 def _keys(trial: Trial) -> dict[str, str]:

@@ -3,7 +3,8 @@
 The same ``run_trial`` serves every backend (``sweep_ray`` for Ray Tune). A sweep writes
 ``<results>/<name>/sweep.json`` after every trial: each trial's status (finished, skipped, failed,
 pending, or busy: another process holds its run directory), wall seconds, final evaluation and
-error. A failed trial's traceback is in its ``error.txt``; rerunning the sweep retries it (an
+error, and ``same_as`` for a trial standing on another spec's identical run (``reuse``,
+experiment.shared). A failed trial's traceback is in its ``error.txt``; rerunning the sweep retries it (an
 interrupted one resumes from its checkpoint).
 """
 
@@ -20,8 +21,9 @@ from typing import Any, Literal
 
 from teamgail.atomic import write_text
 from teamgail.errors import TeamGailError
-from teamgail.experiment.config import TrainConfig, load_config, resolve, to_dict
+from teamgail.experiment.config import TrainConfig
 from teamgail.experiment.lock import RunBusyError
+from teamgail.experiment.shared import SHARED_FILE, data_dir, find_shared, link, same_config
 from teamgail.experiment.spec import ExpertTrialConfig, SweepSpec, Trial, load_spec, select
 from teamgail.experiment.sweep_progress import SweepProgress
 
@@ -37,13 +39,17 @@ def run_trial(trial: Trial) -> dict[str, Any]:
     d = trial.run_dir
     try:
         status = trial.status()
+        if status == "new" and trial.reuse and isinstance(trial.config, TrainConfig):
+            source = find_shared(trial.config, trial.reuse)
+            if source is not None:  # the same run exists in a reused spec: stand on it, finished or not
+                link(d, source)
+                _write_trial_info(trial)  # its own label in the figures, even if the run is done
+                status = trial.status()
         if status != "new" and trial.kind == "train":
             _check_saved_config(trial)
         if status == "done":
-            return _result(trial, "skipped", t0, json.loads((d / "summary.json").read_text()))
-        d.mkdir(parents=True, exist_ok=True)
-        info = {"spec": trial.spec, "variant": trial.variant, "point": dict(trial.point), "seed": trial.seed}
-        write_text(d / "trial.json", json.dumps(info, indent=2) + "\n")
+            return _result(trial, "skipped", t0, json.loads((data_dir(d) / "summary.json").read_text()))
+        _write_trial_info(trial)
         summary = _execute(trial, status)
     except RunBusyError as err:  # another sweep (or train --resume) is running it: leave it alone
         return _result(trial, "busy", t0, error=str(err))
@@ -55,14 +61,21 @@ def run_trial(trial: Trial) -> dict[str, Any]:
     return _result(trial, "finished", t0, summary)
 
 
+def _write_trial_info(trial: Trial) -> None:
+    """``trial.json``: what the figures group the run by (variant, grid point, seed)."""
+    trial.run_dir.mkdir(parents=True, exist_ok=True)
+    info = {"spec": trial.spec, "variant": trial.variant, "point": dict(trial.point), "seed": trial.seed}
+    write_text(trial.run_dir / "trial.json", json.dumps(info, indent=2) + "\n")
+
+
 def _execute(trial: Trial, status: str) -> dict[str, Any]:
     from teamgail.experiment import run  # lazy: a spec loads without torch
 
     if trial.kind == "expert":
         return _run_expert(trial)
     assert isinstance(trial.config, TrainConfig)
-    if status == "interrupted":
-        return run.resume(trial.run_dir, compile=trial.config.compile)
+    if status == "interrupted":  # a shared trial resumes the run it stands on, where that run lives
+        return run.resume(data_dir(trial.run_dir), compile=trial.config.compile)
     return run.train(trial.config, run_dir=trial.run_dir)
 
 
@@ -92,23 +105,23 @@ def _run_expert(trial: Trial) -> dict[str, Any]:
 
 def _check_saved_config(trial: Trial) -> None:
     """A run dir from an older version of the spec is not silently resumed or counted as done."""
-    want = resolve(trial.config)  # type: ignore[arg-type]
-    if want.demos is not None:
-        want = dataclasses.replace(want, demos=str(Path(want.demos).resolve()))
-    saved = resolve(load_config(trial.run_dir / "config.json"))
-    # How a run executes is not what it is: a spec may switch these on or off for runs already started.
-    runtime = {"compile": want.compile, "torch_threads": want.torch_threads}
-    if to_dict(dataclasses.replace(saved, **runtime)) != to_dict(want):
-        raise TeamGailError(
-            f"{trial.run_dir} holds a run of a different config than the spec's; delete it or rename the spec."
-        )
+    assert isinstance(trial.config, TrainConfig)
+    d = data_dir(trial.run_dir)
+    if same_config(trial.config, d / "config.json"):
+        return
+    if d != trial.run_dir:  # never suggest deleting the other spec's run
+        pointer = trial.run_dir / SHARED_FILE
+        raise TeamGailError(f"{pointer} points to {d}, a run of a different config than the spec's; delete {pointer}.")
+    raise TeamGailError(f"{d} holds a run of a different config than the spec's; delete it or rename the spec.")
 
 
 def _result(trial: Trial, status: str, t0: float, summary: dict[str, Any] | None = None, error: str = "") -> dict:
     summary = summary or {}
+    source = data_dir(trial.run_dir) if (trial.run_dir / SHARED_FILE).exists() else None
     return {
         "trial": trial.label,
         "run_dir": str(trial.run_dir),
+        **({"same_as": str(source)} if source is not None else {}),
         "status": status,
         "seconds": time.perf_counter() - t0,
         "final_eval_mean_steps": summary.get("final_eval_mean_steps", summary.get("mean_steps")),
@@ -207,6 +220,14 @@ def _write_report(spec: SweepSpec, results: dict[str, dict[str, Any]]) -> dict[s
     return report
 
 
+def _where(trial: Trial) -> str:
+    """The trial's run dir, and the run it stands on (or would, once run) when that is another spec's."""
+    shared = data_dir(trial.run_dir)
+    if shared == trial.run_dir and trial.status() == "new" and isinstance(trial.config, TrainConfig):
+        shared = find_shared(trial.config, trial.reuse) or shared
+    return f"{trial.run_dir}" + (f" = {shared}" if shared != trial.run_dir else "")
+
+
 def with_compile(spec: SweepSpec) -> SweepSpec:
     """The spec with ``compile`` on for every train trial (a runtime switch: run identities are unchanged)."""
     trials = tuple(
@@ -237,7 +258,7 @@ def sweep_command(
         spec = with_compile(spec)
     if dry_run:
         chosen = select(spec, tuple(only))
-        rows = [f"{t.status():11s} {t.label}  ->  {t.run_dir}" for t in spec.trials if t.label in chosen]
+        rows = [f"{t.status():11s} {t.label}  ->  {_where(t)}" for t in spec.trials if t.label in chosen]
         return "\n".join([*rows, f"{len(rows)} of {len(spec.trials)} trials of {spec.name}"])
     if address is not None and backend != "ray":
         raise TeamGailError("--address is for the ray backend; add --backend ray.")

@@ -12,6 +12,9 @@ from collections.abc import Sequence
 from types import TracebackType
 from typing import Any
 
+from teamgail.errors import TeamGailError
+from teamgail.experiment.config import TrainConfig, resolve
+from teamgail.experiment.shared import data_dir
 from teamgail.experiment.spec import Trial
 
 
@@ -20,11 +23,18 @@ def iterations_done(trials: Sequence[Trial]) -> int:
     n = 0
     for t in trials:
         try:
-            with open(t.run_dir / "metrics.csv", "rb") as f:
+            with open(data_dir(t.run_dir) / "metrics.csv", "rb") as f:
                 n += max(f.read().count(b"\n") - 1, 0)  # minus the header
-        except OSError:  # not started yet
+        except (OSError, TeamGailError):  # not started yet, or a broken shared.json (the trial reports it)
             pass
     return n
+
+
+def planned_iterations(trial: Trial) -> int:
+    """The PPO iterations ``trial`` will run: its preset's when the spec leaves them unset (expert trials: 0)."""
+    if not isinstance(trial.config, TrainConfig):
+        return 0
+    return resolve(trial.config).iterations or 0
 
 
 class SweepProgress:
@@ -34,7 +44,7 @@ class SweepProgress:
         from tqdm import tqdm
 
         self.trials = list(trials)
-        self.total = sum(int(getattr(t.config, "iterations", 0)) for t in self.trials)  # expert trials: 0
+        self.total = sum(planned_iterations(t) for t in self.trials)
         self.done = self.failed = 0
         self._lock = threading.Lock()
         self._stop = threading.Event()
