@@ -123,6 +123,23 @@ def test_a_pointer_to_a_run_of_another_config_is_refused_with_the_file_to_delete
         link(mixed.run_dir, tmp / "res" / "first" / "ours" / "env=pp-5x5" / "seed0")
 
 
+def test_a_broken_pointer_fails_its_trial_and_the_sweep_goes_on(swept) -> None:
+    tmp, _, _ = swept
+    spec = _load(tmp, SECOND, "second")
+    mixed = next(t for t in spec.trials if t.variant == "mixed")
+    pointer = mixed.run_dir / SHARED_FILE
+    good = pointer.read_text()
+    pointer.write_text("{not json")
+    try:
+        report = run_sweep(spec, workers=1, progress=False)
+        rows = {r["trial"]: r for r in report["results"]}
+        assert rows[mixed.label]["status"] == "failed" and "not a valid shared-run file" in rows[mixed.label]["error"]
+        assert rows["local env=pp-5x5 seed0"]["status"] == "skipped"
+    finally:
+        pointer.write_text(good)
+        (mixed.run_dir / "error.txt").unlink(missing_ok=True)
+
+
 def test_broken_pointers_are_one_line_errors(tmp_path: Path) -> None:
     run = tmp_path / "run"
     run.mkdir()

@@ -4,8 +4,8 @@ The same ``run_trial`` serves every backend (``sweep_ray`` for Ray Tune). A swee
 ``<results>/<name>/sweep.json`` after every trial: each trial's status (finished, skipped, failed,
 pending, or busy: another process holds its run directory), wall seconds, final evaluation and
 error, and ``same_as`` for a trial standing on another spec's identical run (``reuse``,
-experiment.shared). A failed trial's traceback is in its ``error.txt``; rerunning the sweep retries it (an
-interrupted one resumes from its checkpoint).
+experiment.shared). A failed trial's traceback is in its ``error.txt``; rerunning the sweep
+retries it (an interrupted one resumes from its checkpoint).
 """
 
 from __future__ import annotations
@@ -117,7 +117,10 @@ def _check_saved_config(trial: Trial) -> None:
 
 def _result(trial: Trial, status: str, t0: float, summary: dict[str, Any] | None = None, error: str = "") -> dict:
     summary = summary or {}
-    source = data_dir(trial.run_dir) if (trial.run_dir / SHARED_FILE).exists() else None
+    try:
+        source = data_dir(trial.run_dir) if (trial.run_dir / SHARED_FILE).exists() else None
+    except TeamGailError:  # a broken shared.json: the row's error already says so
+        source = None
     return {
         "trial": trial.label,
         "run_dir": str(trial.run_dir),
@@ -154,7 +157,7 @@ def run_sweep(
     results: dict[str, dict[str, Any]] = {}
     todo: list[Trial] = []
     for t in spec.trials:
-        if t.status() == "done":
+        if _is_done(t):
             results[t.label] = run_trial(t)  # cheap: checks the saved config, reads the summary
         elif t.label in chosen and (max_trials is None or len(todo) < max_trials):
             todo.append(t)
@@ -177,6 +180,13 @@ def run_sweep(
         else:
             raise TeamGailError(f"unknown backend {backend!r}; use local or ray.")
     return _write_report(spec, results)
+
+
+def _is_done(trial: Trial) -> bool:
+    try:
+        return trial.status() == "done"
+    except TeamGailError:  # a broken shared.json: running the trial records the error in its row
+        return False
 
 
 def run_local(trials: Sequence[Trial], workers: int, on_result: ResultFn, progress: bool = True) -> None:
