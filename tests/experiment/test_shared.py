@@ -190,3 +190,13 @@ def test_thesis_specs_reuse_fig2s_runs_of_the_same_config() -> None:
         for t in same:
             ours = fig2[("pp-5x5", t.seed)]
             assert ours.method == "ours" and to_dict(resolve(t.config)) == to_dict(resolve(ours)), (name, t.label)
+
+
+def test_ray_backend_shares_the_same_way(swept) -> None:
+    pytest.importorskip("ray")
+    tmp, _, _ = swept
+    third = SECOND.replace('name = "second"', 'name = "third"').split('[[variants]]\nname = "local"')[0]
+    report = run_sweep(_load(tmp, third, "third"), backend="ray", workers=1, progress=False)
+    (row,) = report["results"]
+    source = (tmp / "res" / "first" / "ours" / "env=pp-5x5" / "seed0").resolve()
+    assert row["status"] == "skipped" and row["same_as"] == str(source)

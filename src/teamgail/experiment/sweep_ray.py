@@ -20,8 +20,9 @@ from teamgail.experiment.config import TrainConfig
 from teamgail.experiment.spec import Trial
 from teamgail.experiment.sweep import ResultFn, run_trial
 
-RESULT_KEYS = ("trial", "run_dir", "status", "seconds", "final_eval_mean_steps", "env_steps", "error")
-"""The fields of ``run_trial``'s result row (Tune adds its own bookkeeping keys to each report)."""
+RESULT_KEYS = ("trial", "run_dir", "same_as", "status", "seconds", "final_eval_mean_steps", "env_steps", "error")
+"""The fields of ``run_trial``'s result row (Tune adds its own bookkeeping keys to each report);
+``same_as`` only in the rows of shared trials."""
 
 
 def _import_ray() -> tuple[Any, Any]:
@@ -72,7 +73,7 @@ def run_ray(
             index = trial.config["index"]
             if index not in seen and "status" in result:
                 seen.add(index)
-                row = {k: result.get(k) for k in RESULT_KEYS}
+                row = {k: result.get(k) for k in RESULT_KEYS if k in result or k != "same_as"}
                 on_result(row)
                 bar.trial_done(row)
 
