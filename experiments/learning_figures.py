@@ -63,10 +63,7 @@ def main() -> None:
             continue  # the figure's own spec has not been run yet
         dirs = [root / spec for spec in specs if (root / spec).is_dir()]
         runs = [r for d in dirs for r in find_runs(d)]
-        own = {r.env for r in find_runs(dirs[0])}  # only the panels the figure's own spec has runs in
-        keep_envs = [e for e in envs if e in own]
-        if envs and not keep_envs:
-            continue
+        keep_envs = [e for e in envs if e in {r.env for r in runs}]
         keep_lines = [x for x in lines if x in {r.label for r in runs}]
         for path in plot_results(dirs, out / name, envs=keep_envs, lines=keep_lines):
             print(f"wrote {path}")
