@@ -39,12 +39,11 @@ def run_trial(trial: Trial) -> dict[str, Any]:
     d = trial.run_dir
     try:
         status = trial.status()
-        if status == "new" and trial.reuse and isinstance(trial.config, TrainConfig):
-            source = find_shared(trial.config, trial.reuse)
-            if source is not None:  # the same run exists in a reused spec: stand on it, finished or not
-                link(d, source)
-                _write_trial_info(trial)  # its own label in the figures, even if the run is done
-                status = trial.status()
+        source = _reusable(trial) if status == "new" else None
+        if source is not None:  # the same run exists in a reused spec: stand on it, finished or not
+            link(d, source)
+            _write_trial_info(trial)  # its own label in the figures, even if the run is done
+            status = trial.status()
         if status != "new" and trial.kind == "train":
             _check_saved_config(trial)
         if status == "done":
@@ -230,11 +229,18 @@ def _write_report(spec: SweepSpec, results: dict[str, dict[str, Any]]) -> dict[s
     return report
 
 
+def _reusable(trial: Trial) -> Path | None:
+    """The run of a ``reuse``d spec with ``trial``'s config, if any (for a trial not started yet)."""
+    if not trial.reuse or not isinstance(trial.config, TrainConfig):
+        return None
+    return find_shared(trial.config, trial.reuse)
+
+
 def _where(trial: Trial) -> str:
     """The trial's run dir, and the run it stands on (or would, once run) when that is another spec's."""
     shared = data_dir(trial.run_dir)
-    if shared == trial.run_dir and trial.status() == "new" and isinstance(trial.config, TrainConfig):
-        shared = find_shared(trial.config, trial.reuse) or shared
+    if shared == trial.run_dir and trial.status() == "new":
+        shared = _reusable(trial) or shared
     return f"{trial.run_dir}" + (f" = {shared}" if shared != trial.run_dir else "")
 
 
