@@ -135,6 +135,12 @@ def test_a_broken_pointer_fails_its_trial_and_the_sweep_goes_on(swept) -> None:
         rows = {r["trial"]: r for r in report["results"]}
         assert rows[mixed.label]["status"] == "failed" and "not a valid shared-run file" in rows[mixed.label]["error"]
         assert rows["local env=pp-5x5 seed0"]["status"] == "skipped"
+        # The dry run lists the broken trial with its error and still lists the others.
+        (tmp / "second.toml").write_text(SECOND)
+        dry = sweep_command(tmp / "second.toml", "local", None, None, tmp / "res", None, None, True, False)
+        listing = dry.splitlines()
+        assert listing[0].startswith("broken") and "not a valid shared-run file" in listing[0]
+        assert listing[1].startswith("done") and listing[-1] == "2 of 2 trials of second"
     finally:
         pointer.write_text(good)
         (mixed.run_dir / "error.txt").unlink(missing_ok=True)

@@ -244,6 +244,14 @@ def _where(trial: Trial) -> str:
     return f"{trial.run_dir}" + (f" = {shared}" if shared != trial.run_dir else "")
 
 
+def _dry_row(trial: Trial) -> str:
+    """One ``--dry-run`` line: status, label and where it runs; a broken shared.json is listed, not raised."""
+    try:
+        return f"{trial.status():11s} {trial.label}  ->  {_where(trial)}"
+    except TeamGailError as err:  # the other trials are still worth listing
+        return f"{'broken':11s} {trial.label}  ->  {trial.run_dir}: {err}"
+
+
 def with_compile(spec: SweepSpec) -> SweepSpec:
     """The spec with ``compile`` on for every train trial (a runtime switch: run identities are unchanged)."""
     trials = tuple(
@@ -274,7 +282,7 @@ def sweep_command(
         spec = with_compile(spec)
     if dry_run:
         chosen = select(spec, tuple(only))
-        rows = [f"{t.status():11s} {t.label}  ->  {_where(t)}" for t in spec.trials if t.label in chosen]
+        rows = [_dry_row(t) for t in spec.trials if t.label in chosen]
         return "\n".join([*rows, f"{len(rows)} of {len(spec.trials)} trials of {spec.name}"])
     if address is not None and backend != "ray":
         raise TeamGailError("--address is for the ray backend; add --backend ray.")
