@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
+import math
 import statistics
 
 import pytest
@@ -16,6 +18,7 @@ from teamgail.algos.ppo import Minibatch, to_segments
 from teamgail.data.collect import collect_demonstrations
 from teamgail.data.samplers import demo_sampler, segment_sampler
 from teamgail.discriminators import DiscriminatorTrainer, discriminator_loss, make_discriminator
+from teamgail.discriminators.absorbing import AbsorbingState, absorbing_share
 from teamgail.discriminators.rewards import log_d
 from teamgail.envs.debug import make_relay
 from teamgail.envs.registry import make_env
@@ -153,6 +156,32 @@ def test_state_round_trip_resumes_the_discriminator_exactly(pcp: dict) -> None:
     b.load_state_dict(state)
     b.on_rollout(pcp["buf"])
     assert all(torch.equal(x, y) for x, y in zip(a.trainer.disc.parameters(), b.trainer.disc.parameters()))
+
+
+def test_absorbing_states_add_the_terminal_reward_and_learn_from_episode_ends(pcp: dict) -> None:
+    # A random-init policy ends no episode in 32 steps: mark every copy's step 7 terminated instead.
+    terminated = torch.zeros_like(pcp["buf"].terminated)
+    terminated[7] = True
+    buf, n_agents = dataclasses.replace(pcp["buf"], terminated=terminated), pcp["env"].spec.n_agents
+    share = absorbing_share(pcp["demos"].terminated)
+    make = lambda: _imitation(pcp, absorbing=AbsorbingState(n_agents, 1e-2, 0.99), expert_absorbing_share=share)  # noqa: E731
+    plain, im = _imitation(pcp), make()  # the same initial discriminator
+    extra = im.reward_fn(buf) - plain.reward_fn(buf)
+    want = buf.terminated.unsqueeze(-1).float() * (0.99 / 0.01 * math.log(0.5))  # logit 0 at the start
+    assert torch.allclose(extra, want.expand_as(extra), atol=1e-4)
+    stats = im.on_rollout(buf)
+    # The expert ends its episodes sooner than a random policy, so s_a is scored expert-like.
+    assert share > stats["absorbing_share_policy"] > 0 and stats["absorbing_logit"] > 0
+    state = copy.deepcopy(im.state_dict())
+    im.on_rollout(buf)
+    resumed = make()
+    resumed.load_state_dict(state)
+    resumed.on_rollout(buf)
+    assert torch.equal(im.absorbing.logit, resumed.absorbing.logit)
+    with pytest.raises(TeamGailError, match="lacks absorbing"):
+        resumed.load_state_dict(plain.state_dict())
+    old = {k: v for k, v in plain.state_dict().items() if k != "absorbing"}  # a checkpoint from before the switch
+    _imitation(pcp).load_state_dict(copy.deepcopy(old))
 
 
 def test_gail_learns_the_relay_task() -> None:

@@ -77,6 +77,11 @@ def test_methods_resolve_to_the_thesis_settings() -> None:
         (TrainConfig(method="ours", imitation=ImitationConfig(disc_lr=0.0)), "disc_lr"),
         (TrainConfig(method="ours", imitation=ImitationConfig(bc_weight=-1.0)), "bc_weight"),
         (TrainConfig(method="ours", comm_channel="discrete"), "only available with method 'rl'"),
+        (TrainConfig(method="rl", imitation=ImitationConfig(absorbing=True)), "method 'rl' uses the env's reward"),
+        (
+            TrainConfig(method="ours", ppo=PPOConfig(gamma=1.0), imitation=ImitationConfig(absorbing=True)),
+            "gamma < 1",
+        ),
     ],
 )
 def test_impossible_imitation_configs(cfg: TrainConfig, needle: str) -> None:
@@ -102,6 +107,25 @@ def test_resume_after_crash_equals_uninterrupted_for_ours(
     assert {"disc_loss", "rec_loss", "bc_loss", "imitation_reward"} <= set(a[0])
     assert resumed["final_eval_mean_steps"] == full["final_eval_mean_steps"]
     assert [p.name for p in (tmp_path / "crash").glob("demos-*.h5")] == ["demos-pcp-5x5-400-seed0.h5"]
+
+
+def test_absorbing_run_resumes_exactly_and_old_configs_load_without_the_switch(
+    tmp_path: Path, killed_at: Callable[[int], Any]
+) -> None:
+    im = dataclasses.replace(OURS.imitation, absorbing=True, bc="none")
+    cfg = dataclasses.replace(OURS, env="pp-5x5", iterations=3, imitation=im)
+    full = run_mod.train(cfg, run_dir=tmp_path / "full")
+    with killed_at(3):
+        run_mod.train(cfg, run_dir=tmp_path / "crash")
+    run_mod.resume(tmp_path / "crash")
+    a = _values(run_mod.MetricsFile.read(tmp_path / "full" / "metrics.csv"))
+    assert a == _values(run_mod.MetricsFile.read(tmp_path / "crash" / "metrics.csv"))
+    assert {"absorbing_logit", "absorbing_share_policy", "absorbing_share_expert"} <= set(a[0])
+    assert 0 < float(a[0]["absorbing_share_expert"]) < 0.2 and full["iterations"] == 3
+    # config.json files written before the switch existed have no "absorbing" key: they mean off.
+    data = to_dict(resolve(OURS))
+    del data["imitation"]["absorbing"]
+    assert from_dict(TrainConfig, data).imitation.absorbing is False
 
 
 def test_pretrain_changes_the_policy_before_iteration_one(tmp_path: Path) -> None:

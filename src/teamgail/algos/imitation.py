@@ -4,6 +4,8 @@
   (Algorithm 1 line 5; computed before this iteration's discriminator steps, DESIGN step 2);
 - ``on_rollout``: ``rollout_steps // 128`` discriminator steps of 128 policy + 128 expert
   transitions (DESIGN step 3);
+- with absorbing states (DAC, discriminators/absorbing.py) the reward also gets γ r_a / (1 - γ) at
+  terminated steps and the absorbing logit takes one step per discriminator step;
 - ``extra_loss``: λ1·L_R on the PPO minibatch's own forward pass (``mb.out`` logits and messages,
   §4.3) + λ2·L_BC on the next demo segment batch (§4.4), added to L_PPO under the one Adam.
 
@@ -25,6 +27,7 @@ from teamgail.algos.rollout import RolloutBuffer
 from teamgail.algos.trainer import RewardFn, RolloutHook
 from teamgail.data.samplers import SegmentSampler, TransitionSampler, rollout_sampler
 from teamgail.discriminators import DiscriminatorTrainer, imitation_reward, steps_per_rollout
+from teamgail.discriminators.absorbing import AbsorbingState, absorbing_share
 from teamgail.discriminators.rewards import RewardTransform, log_d
 from teamgail.errors import TeamGailError
 from teamgail.nn.policy import TeamPolicy
@@ -47,10 +50,13 @@ class Imitation:
         bc_weight: float = 0.0,
         disc_batch: int = 128,
         compile: bool = False,
+        absorbing: AbsorbingState | None = None,
+        expert_absorbing_share: float = 0.0,
     ) -> None:
         """``expert`` samples demo transitions (None only for an untrained discriminator); ``generator`` shuffles
         the rollout's transitions; ``rec_weight`` λ1 needs ``reverse``; ``bc_weight`` λ2 > 0 needs ``bc``;
-        ``compile`` compiles L_R and the BC forward pass (algos/compile.py)."""
+        ``compile`` compiles L_R and the BC forward pass (algos/compile.py); ``absorbing`` turns on absorbing
+        states, ``expert_absorbing_share`` being the demos' share of absorbing transitions (``absorbing_share``)."""
         if trainer.optimizer is not None and expert is None:
             raise TeamGailError("a trained discriminator needs demonstrations (an expert sampler).")
         if rec_weight < 0 or bc_weight < 0:
@@ -62,6 +68,7 @@ class Imitation:
         self.policy, self.trainer, self.expert, self.generator = policy, trainer, expert, generator
         self.transform, self.reverse, self.rec_weight = transform, reverse, rec_weight
         self.bc, self.bc_weight, self.disc_batch = bc, bc_weight, disc_batch
+        self.absorbing, self.expert_absorbing_share = absorbing, expert_absorbing_share
         self._rec_loss = maybe_compile(reconstruction_loss, compile and rec_weight > 0)
         self._bc_log_probs = maybe_compile(bc_log_probs, compile and bc_weight > 0)
         self._sums: dict[str, Tensor] = {}
@@ -75,13 +82,18 @@ class Imitation:
         """Per-agent rewards [T, E, N] of the rollout from the current discriminator's logits (no grad)."""
         rewards = imitation_reward(self.trainer.disc, buf.obs, buf.actions, self.transform)
         self._record("imitation_reward", rewards.mean())
+        if self.absorbing is not None:  # the reward of s_a for ever after each terminated step (DAC)
+            rewards = self.absorbing.add_to(rewards, buf.terminated, self.transform)
         return rewards
 
     def on_rollout(self, buf: RolloutBuffer) -> dict[str, float]:
         """``num_steps // disc_batch`` discriminator steps on the rollout (each transition once) and the demos."""
         policy_side = rollout_sampler(buf, self.generator)
         steps = steps_per_rollout(buf.num_steps, self.disc_batch)
-        return self.trainer.train(policy_side, self.expert, steps, self.disc_batch)
+        stats = self.trainer.train(policy_side, self.expert, steps, self.disc_batch)
+        if self.absorbing is not None:
+            stats |= self.absorbing.fit(self.expert_absorbing_share, absorbing_share(buf.terminated), steps)
+        return stats
 
     def extra_loss(self, mb: Minibatch) -> Tensor:
         """λ1·L_R on ``mb.out`` (the minibatch's own forward pass) + λ2·L_BC on the next demo segments."""
@@ -119,6 +131,7 @@ class Imitation:
             "expert": None if self.expert is None else self.expert.state_dict(),
             "bc": None if self.bc is None else self.bc.state_dict(),
             "generator": self.generator.get_state(),
+            "absorbing": None if self.absorbing is None else self.absorbing.extra_state(),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -137,3 +150,8 @@ class Imitation:
             if obj is not None:
                 obj.load_state_dict(state[key])
         self.generator.set_state(state["generator"])
+        saved = state.get("absorbing")  # absent in checkpoints written before absorbing states existed
+        if (saved is None) != (self.absorbing is None):
+            raise TeamGailError(f"the saved imitation state {'lacks' if saved is None else 'has'} absorbing states.")
+        if self.absorbing is not None:
+            self.absorbing.load_extra_state(saved)

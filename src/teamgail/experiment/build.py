@@ -12,6 +12,7 @@ from teamgail.algos.trainer import Learner, RewardFn, RolloutHook, make_learner
 from teamgail.data.dataset import Demonstrations
 from teamgail.data.samplers import demo_sampler, segment_sampler
 from teamgail.discriminators import DiscriminatorTrainer, make_discriminator, make_reward_fn
+from teamgail.discriminators.absorbing import AbsorbingState, absorbing_share
 from teamgail.envs.base import BatchedEnv
 from teamgail.envs.comm import VOCAB, comm_spec, with_discrete_comm
 from teamgail.envs.registry import make_env
@@ -135,6 +136,10 @@ def build_imitation(
         assert demos is not None and cfg.model.hidden is not None
         bc_gen = stream_generator(cfg.seed, "bc")
         bc = segment_sampler(demos, spec, cfg.ppo.segment_length, im.bc_segments, cfg.model.hidden, bc_gen)
+    absorbing, share = None, 0.0
+    if im.absorbing:  # validate() keeps it off for rl
+        absorbing = AbsorbingState(spec.n_agents, lr, cfg.ppo.gamma, trainable=trainer.optimizer is not None)
+        share = absorbing_share(demos.terminated) if demos is not None and gail else 0.0
     return (EnvRewardBC if cfg.method == "rl" else Imitation)(
         learner.policy,
         trainer,
@@ -147,6 +152,8 @@ def build_imitation(
         bc_weight=cfg.online_bc_weight,
         disc_batch=im.disc_batch,
         compile=cfg.compile,
+        absorbing=absorbing,
+        expert_absorbing_share=share,
     )
 
 

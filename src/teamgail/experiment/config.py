@@ -78,6 +78,9 @@ class ImitationConfig:
     """Policy and expert transitions per discriminator step (rollout_steps // disc_batch steps per iteration)."""
     reward: RewardKind = "log_d"
     """Reward from the logit ℓ: log_d = log D (≤ 0, per-step cost), neg_log_one_minus_d = -log(1-D), logit = ℓ."""
+    absorbing: bool = False
+    """Absorbing states (Kostrikov et al. 2019; not in the thesis): a terminated step also earns γ r_a / (1 - γ),
+    r_a being the reward of a learned absorbing-state logit, so ending an episode early no longer pays by itself."""
     reconstruction: float | None = None
     """λ1, weight of the reconstruction loss L_R (preset: 0.1 easy, 0.01 medium/hard; 0 for nocomm-lfd)."""
     reverse_hidden: int = 64
@@ -251,6 +254,10 @@ def validate(cfg: TrainConfig) -> None:
         raise TeamGailError("comm_channel 'discrete' is only available with method 'rl' (comm-lfd always uses it).")
     if cfg.method == "comm-lfd" and cfg.comm_channel != "discrete":
         raise TeamGailError("method 'comm-lfd' talks through the discrete comm action; drop comm_channel.")
+    if cfg.method == "rl" and cfg.imitation.absorbing:
+        raise TeamGailError("imitation.absorbing shapes a discriminator's reward; method 'rl' uses the env's reward.")
+    if cfg.imitation.absorbing and not cfg.ppo.gamma < 1:
+        raise TeamGailError(f"imitation.absorbing needs ppo.gamma < 1 (s_a loops for ever), got {cfg.ppo.gamma}.")
     if cfg.method != "rl" or cfg.uses_demos:
         _validate_imitation(cfg)
     steps = cfg.ppo.rollout_steps // cfg.num_envs
