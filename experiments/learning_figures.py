@@ -26,6 +26,7 @@ SWEEP_FIGURES: dict[str, tuple[list[str], list[str], list[str]]] = {
     "fig4": (["fig4"], [], []),
     "fig5": (["fig5"], [], []),
     "fig6": (["fig6"], [], []),
+    "absorbing": (["absorbing"], [], []),  # beyond the thesis: the termination bias removed (DAC)
 }
 """docs/figures/<name>: (the results/<spec> dirs drawn together, the env panels, the lines; [] = all)."""
 
