@@ -5,15 +5,18 @@ GAIL's ``log D`` reward is ≤ 0 at every step, so ending an episode early is re
 removes it: after a *terminated* step the episode enters an absorbing state s_a that loops forever,
 and s_a is a state like any other, which the discriminator learns to score from how often expert
 and policy episodes reach it. The team's return then counts the absorbing state's reward r_a for
-ever after termination, ``r_T + γ r_a / (1 - γ)``, so at D(s_a) = ½ (with ``log_d``) finishing
-earlier or later earns the same and only the discriminator's verdict rewards ending the episode.
+ever after termination, ``r_T + γ r_a / (1 - γ)``: with D = ½ everywhere (an untrained
+discriminator) every episode is worth the same whatever its length, and only the discriminator's
+verdicts on the steps and on s_a make finishing pay or cost.
 
 s_a is one state (DAC: a zero observation with an absorbing flag, any action), so a network's
 logit for it is one number per agent; this module learns that number directly, with the same
 Adam learning rate as the discriminator, on the exact expected BCE over transitions padded with
-absorbing ones: ``f_E softplus(-b) + f_π softplus(b)`` per agent, where f is the share of absorbing
-transitions in expert and policy data (one per terminated episode). Truncated (time-limit) steps
-do not enter s_a: their future is the critic's bootstrap, as before.
+absorbing ones: ``f_E softplus(-b) + f_π softplus(b)`` per agent, where f is the share of
+absorbing transitions in expert and policy data (one per terminated episode). The network's own
+term keeps its weight (the padding scales it by 1 - f ≈ 0.9, which Adam's invariance to a
+constant loss scale makes immaterial). Truncated (time-limit) steps do not enter s_a: their
+future is the critic's bootstrap, as before.
 """
 
 from __future__ import annotations
