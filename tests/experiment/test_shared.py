@@ -181,14 +181,14 @@ def test_bad_reuse_is_refused_when_the_spec_loads(tmp_path: Path, body: str, nee
 
 
 def test_thesis_specs_reuse_fig2s_runs_of_the_same_config() -> None:
-    """fig4's mixed, fig5's reconstruction and fig6's bc-none arms on pp-5x5 are fig2's ours, config for config."""
+    """fig4's mixed, fig5's reconstruction, fig6's bc-none and absorbing's log-d arms on pp-5x5 are fig2's ours."""
     experiments = Path(__file__).resolve().parents[2] / "experiments"
     fig2 = {
         (dict(t.point)["env"], t.seed): t.config
         for t in load_spec(experiments / "fig2.toml").trials
         if t.variant == "ours"
     }
-    for name, arm in [("fig4", "mixed"), ("fig5", "reconstruction"), ("fig6", "bc-none")]:
+    for name, arm in [("fig4", "mixed"), ("fig5", "reconstruction"), ("fig6", "bc-none"), ("absorbing", "log-d")]:
         spec = load_spec(experiments / f"{name}.toml")
         assert spec.trials[0].reuse and spec.trials[0].reuse[0].name == "fig2"
         same = [t for t in spec.trials if t.variant == arm and dict(t.point)["env"] == "pp-5x5"]
