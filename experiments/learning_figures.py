@@ -1,6 +1,7 @@
 """Draw the figures of docs/results.md from the committed run files under results/.
 
-.venv/bin/python experiments/learning_figures.py      # writes docs/figures/*, prints a table
+.venv/bin/python experiments/learning_figures.py      # writes docs/figures/*, prints the tables
+.venv/bin/python experiments/learning_figures.py --update docs/results.md   # and puts the per-run table there
 
 The learning checks (results/METHOD-ENV/seedS, experiments/train_seeds.py) get one PNG each; the
 sweeps (results/<spec>/, with a sweep.json) get ``teamgail plot``'s curves.png + results.md in
@@ -9,11 +10,13 @@ docs/figures/<figure>/ (SWEEP_FIGURES).
 
 from __future__ import annotations
 
+import argparse
 import json
 from pathlib import Path
 
 from teamgail.analysis.curves import plot_learning_curves, read_eval_curve
 from teamgail.analysis.plots import find_runs, plot_results
+from teamgail.atomic import write_text
 from teamgail.experiment.shared import data_dir
 from teamgail.experts.registry import THESIS_TABLE2
 
@@ -36,6 +39,9 @@ RANDOM_PLAY = {"pp-5x5": 19.84, "pcp-5x5": 38.90}
 
 def main() -> None:
     """One figure per results/METHOD-ENV directory; a markdown table of final evaluations on stdout."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--update", type=Path, help="a markdown file whose per-run table to replace")
+    args = parser.parse_args()
     root, out = Path("results"), Path("docs/figures")
     print("| method | env | seeds | env steps | final eval steps/episode per seed | mean |")
     print("|---|---|---|---|---|---|")
@@ -58,7 +64,11 @@ def main() -> None:
         print(f"| {method} | {env} | {len(done)}/{len(runs)} | {steps:,} | {per_seed} | {mean} |")
 
     print()
-    print(sweep_table(root))
+    table = sweep_table(root)
+    print(table)
+    if args.update is not None:
+        write_text(args.update, replace_table(args.update.read_text(), table))
+        print(f"updated the per-run table of {args.update}")
     for name, (specs, envs, lines) in SWEEP_FIGURES.items():
         if not (root / specs[0]).is_dir():
             continue  # the figure's own spec has not been run yet
@@ -94,6 +104,18 @@ def sweep_table(root: Path, last: int = 5) -> str:
                 f"{y[-last:].mean():.2f} | {y.min():.2f} | {done} |"
             )
     return "\n".join(lines)
+
+
+def replace_table(text: str, table: str) -> str:
+    """``text`` with the markdown table that starts with ``table``'s header line replaced by ``table``."""
+    header, lines = table.splitlines()[0], text.splitlines(keepends=True)
+    starts = [i for i, line in enumerate(lines) if line.rstrip("\n") == header]
+    if len(starts) != 1:
+        raise SystemExit(f"expected one per-run table (a line {header!r}), found {len(starts)}.")
+    end = starts[0]
+    while end < len(lines) and lines[end].startswith("|"):
+        end += 1
+    return "".join(lines[: starts[0]]) + table + "\n" + "".join(lines[end:])
 
 
 if __name__ == "__main__":
