@@ -1,0 +1,53 @@
+"""Means of logged training metrics over the last N iterations of runs (the "over the last 100 iterations" figures).
+
+.venv/bin/python experiments/metric_tails.py results/absorbing/*/env=pp-5x5/seed0 --columns mean_episode_length \
+    absorbing_logit absorbing_share_policy disc_logit_expert disc_logit_policy --last 100
+
+Reads each run's metrics.csv (through a shared trial's ``shared.json``) and prints one markdown row
+per run; a column a run did not log shows as "—". Nothing is recomputed or trained.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+from pathlib import Path
+
+from teamgail.experiment.shared import data_dir
+
+
+def tail_means(run: Path, columns: list[str], last: int) -> dict[str, float]:
+    """Mean of each column over the last ``last`` rows of ``run``'s metrics.csv (NaN where never logged)."""
+    with open(data_dir(run) / "metrics.csv", newline="") as f:
+        rows = list(csv.DictReader(f))[-last:]
+    out = {}
+    for col in columns:
+        values = [float(r[col]) for r in rows if r.get(col) not in (None, "")]
+        values = [v for v in values if not math.isnan(v)]
+        out[col] = sum(values) / len(values) if values else float("nan")
+    return out
+
+
+def main() -> None:
+    """Parse the flags, print the table."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("runs", nargs="+", type=Path, help="run directories (each with a metrics.csv)")
+    parser.add_argument("--columns", nargs="+", default=["mean_episode_length"], help="metrics.csv columns")
+    parser.add_argument("--last", type=int, default=100, help="iterations to average (default 100)")
+    args = parser.parse_args()
+    if args.last < 1:
+        parser.error(f"--last must be at least 1, got {args.last}")
+    missing = [str(r) for r in args.runs if not (data_dir(r) / "metrics.csv").is_file()]
+    if missing:
+        parser.error(f"no metrics.csv in {', '.join(missing)}")
+    print("| run | " + " | ".join(args.columns) + " |")
+    print("|---|" + "---|" * len(args.columns))
+    for run in args.runs:
+        means = tail_means(run, args.columns, args.last)
+        cells = ["—" if math.isnan(v) else f"{v:.3f}" for v in means.values()]
+        print(f"| {run} | " + " | ".join(cells) + " |")
+
+
+if __name__ == "__main__":
+    main()
