@@ -10,17 +10,16 @@ per run; a column a run did not log shows as "—". Nothing is recomputed or tra
 from __future__ import annotations
 
 import argparse
-import csv
 import math
 from pathlib import Path
 
+from teamgail.experiment.run import MetricsFile
 from teamgail.experiment.shared import data_dir
 
 
 def tail_means(run: Path, columns: list[str], last: int) -> dict[str, float]:
     """Mean of each column over the last ``last`` rows of ``run``'s metrics.csv (NaN where never logged)."""
-    with open(data_dir(run) / "metrics.csv", newline="") as f:
-        rows = list(csv.DictReader(f))[-last:]
+    rows = MetricsFile.read(data_dir(run) / "metrics.csv")[-last:]  # drops a torn row of a running run
     out = {}
     for col in columns:
         values = [float(r[col]) for r in rows if r.get(col) not in (None, "")]

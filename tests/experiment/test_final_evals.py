@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
@@ -10,7 +9,6 @@ from teamgail.experiment.replay import evaluate_run
 from teamgail.experiment.spec import load_spec
 from teamgail.experiment.sweep import run_sweep
 
-SCRIPT = Path(__file__).resolve().parents[2] / "experiments" / "final_evals.py"
 SPEC = """seeds = [0, 1]
 [base]
 env = "pcp-5x5"
@@ -28,11 +26,8 @@ name = "ours"
 """
 
 
-def test_final_evals_caches_each_run_and_tabulates_the_seed_mean(tmp_path: Path) -> None:
-    module_spec = importlib.util.spec_from_file_location("final_evals", SCRIPT)
-    assert module_spec is not None and module_spec.loader is not None
-    final_evals = importlib.util.module_from_spec(module_spec)
-    module_spec.loader.exec_module(final_evals)
+def test_final_evals_caches_each_run_and_tabulates_the_seed_mean(tmp_path: Path, experiment_script) -> None:
+    final_evals = experiment_script("final_evals")
 
     (tmp_path / "tiny.toml").write_text(SPEC)
     res = tmp_path / "results"

@@ -2,24 +2,11 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[2] / "experiments" / "learning_figures.py"
 
-
-def _module():  # type: ignore[no-untyped-def]
-    spec = importlib.util.spec_from_file_location("learning_figures", SCRIPT)
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-def test_replace_table_swaps_only_the_table_with_the_same_header() -> None:
-    mod = _module()
+def test_replace_table_swaps_only_the_table_with_the_same_header(experiment_script) -> None:
+    mod = experiment_script("learning_figures")
     text = "# R\n\n| a | b |\n|---|---|\n| 1 | 2 |\n\n| spec | x |\n|---|---|\n| old | 1 |\n| old | 2 |\n\nafter\n"
     new = "| spec | x |\n|---|---|\n| new | 3 |"
     out = mod.replace_table(text, new)

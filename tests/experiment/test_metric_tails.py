@@ -2,18 +2,12 @@
 
 from __future__ import annotations
 
-import importlib.util
 import math
 from pathlib import Path
 
-SCRIPT = Path(__file__).resolve().parents[2] / "experiments" / "metric_tails.py"
 
-
-def test_tail_means_average_the_last_rows_and_skip_blanks(tmp_path: Path) -> None:
-    spec = importlib.util.spec_from_file_location("metric_tails", SCRIPT)
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+def test_tail_means_average_the_last_rows_and_skip_blanks(tmp_path: Path, experiment_script) -> None:
+    mod = experiment_script("metric_tails")
     (tmp_path / "metrics.csv").write_text("iteration,a,b\n1,10,\n2,1,nan\n3,2,\n4,3,5\n")
     means = mod.tail_means(tmp_path, ["a", "b", "c"], last=3)
     assert means["a"] == 2.0 and means["b"] == 5.0 and math.isnan(means["c"])
