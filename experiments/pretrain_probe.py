@@ -1,0 +1,129 @@
+"""What the first PPO iterations do to a BC-pretrained team (Fig. 6's `bc-pretrain` arm), variant by variant.
+
+.venv/bin/python experiments/pretrain_probe.py [--env pcp-10x10] [--iterations 2] [--out results/pretrain-probe.json]
+
+Pretrains the thesis method once (``--imitation.bc pretrain``: 10 offline BC epochs, thesis §4.4),
+evaluates it, then from that same state (restored from ``run_state``, so every variant starts from
+identical networks, optimiser moments, env copies and generators) runs ``--iterations`` online
+iterations under each variant and evaluates again:
+
+- ``frozen``: Adam lr 0 — rollouts, discriminator and normaliser run, no network moves (checks that
+  nothing but the updates changes the policy);
+- ``critic-only``: the policy's parameters left out of the optimiser;
+- ``thesis``: the run as configured (policy lr 10^-3, Appendix A);
+- ``lr-1e-4``: the same with the online Adam lr lowered to 1e-4 after pretraining;
+- ``shared-adam``: pretrained with the online optimiser itself, so PPO's first steps start from BC's
+  Adam moments instead of a fresh Adam's sign-like first steps.
+
+Every evaluation uses the same fresh episodes (the run's iteration-0 evaluation seed), so the
+figures differ only by the policy. Prints one line per variant and writes them as JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from teamgail.algos.bc import bc_pretrain
+from teamgail.algos.trainer import train_iteration
+from teamgail.atomic import write_text
+from teamgail.experiment.build import build_run
+from teamgail.experiment.checkpoint import run_state
+from teamgail.experiment.config import ImitationConfig, TrainConfig, resolve
+from teamgail.experiment.run import demonstrations, evaluate, setup_run
+
+VARIANTS = ("frozen", "critic-only", "thesis", "lr-1e-4", "shared-adam")
+LOGGED = ("mean_episode_length", "episodes", "approx_kl", "clip_frac", "entropy", "value_loss")
+
+
+def probe_config(env: str, eval_episodes: int, **overrides: Any) -> TrainConfig:
+    """The thesis method with bc pretrain on ``env`` (its preset), resolved."""
+    imitation = ImitationConfig(bc="pretrain", **overrides.pop("imitation", {}))
+    return resolve(TrainConfig(env=env, method="ours", eval_episodes=eval_episodes, imitation=imitation, **overrides))
+
+
+def _iterate(cfg: TrainConfig, learner: Any, imitation: Any, iterations: int) -> dict[str, Any]:
+    """``iterations`` online iterations, then the iteration-0 evaluation; their logged stats."""
+    hooks = imitation.hooks()
+    rows = []
+    for _ in range(iterations):
+        stats = train_iteration(learner, **hooks)
+        rows.append({k: float(stats[k]) for k in LOGGED})
+    return {"iterations": rows, "eval": evaluate(cfg, learner, 0)}
+
+
+def run_variant(cfg: TrainConfig, run_dir: Path, state: dict[str, Any], name: str, iterations: int) -> dict[str, Any]:
+    """One variant from the pretrained ``state`` (``shared-adam`` pretrains anew with the online Adam)."""
+    if name == "shared-adam":
+        learner, imitation = build_run(cfg, demonstrations(cfg, run_dir))
+        assert imitation is not None and imitation.bc is not None
+        policy_params = list(learner.policy.parameters())
+        bc_pretrain(
+            learner.policy, imitation.bc, cfg.imitation.pretrain_epochs, cfg.ppo.lr, cfg.ppo.max_grad_norm,
+            optimizer=learner.optimizer, params=policy_params,
+        )  # fmt: skip
+        pretrained = evaluate(cfg, learner, 0)
+        return {"pretrained_eval": pretrained, **_iterate(cfg, learner, imitation, iterations)}
+    learner, imitation = setup_run(cfg, run_dir, state=state)
+    assert imitation is not None
+    groups = learner.optimizer.param_groups
+    if name == "frozen":
+        for group in groups:
+            group["lr"] = 0.0
+    elif name == "lr-1e-4":
+        for group in groups:
+            group["lr"] = 1e-4
+    elif name == "critic-only":
+        policy_ids = {id(p) for p in learner.policy.parameters()}
+        for group in groups:
+            group["params"] = [p for p in group["params"] if id(p) not in policy_ids]
+    elif name != "thesis":
+        raise ValueError(f"unknown variant {name!r}; pick from {', '.join(VARIANTS)}.")
+    return _iterate(cfg, learner, imitation, iterations)
+
+
+def probe(cfg: TrainConfig, run_dir: Path, variants: list[str], iterations: int) -> dict[str, Any]:
+    """Pretrain once, evaluate, then every variant from that state."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    learner, imitation = setup_run(cfg, run_dir)
+    result: dict[str, Any] = {
+        "env": cfg.env,
+        "ppo_lr": cfg.ppo.lr,
+        "eval_episodes": cfg.eval_episodes,
+        "pretrain_seconds": time.perf_counter() - t0,
+        "pretrained_eval": evaluate(cfg, learner, 0),
+        "variants": {},
+    }
+    print(f"pretrained: {result['pretrained_eval']['eval_mean_steps']:.2f} steps per episode", flush=True)
+    state = run_state(learner, imitation)
+    for name in variants:
+        out = run_variant(cfg, run_dir, state, name, iterations)
+        result["variants"][name] = out
+        kls = ", ".join(f"{r['approx_kl']:.3f}" for r in out["iterations"])
+        steps = out["eval"]["eval_mean_steps"]
+        print(f"{name}: {steps:.2f} steps per episode after {iterations} (KL {kls})", flush=True)
+    return result
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--env", default="pcp-10x10")
+    parser.add_argument("--iterations", type=int, default=2, help="online iterations per variant")
+    parser.add_argument("--eval-episodes", type=int, default=100)
+    parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS)
+    parser.add_argument("--work", type=Path, default=Path("runs/pretrain-probe"), help="scratch run directory")
+    parser.add_argument("--out", type=Path, default=Path("results/pretrain-probe.json"))
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    result = probe(probe_config(args.env, args.eval_episodes), args.work, args.variants, args.iterations)
+    write_text(args.out, json.dumps(result, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,26 @@
+"""experiments/pretrain_probe.py: every variant starts from the same pretrained state; only updates move the policy."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from teamgail.algos.ppo import PPOConfig
+
+
+def test_frozen_and_critic_only_leave_the_pretrained_policy_as_it_was(tmp_path: Path, experiment_script) -> None:
+    mod = experiment_script("pretrain_probe")
+    cfg = mod.probe_config(
+        "pp-5x5", 10, iterations=2, num_envs=16, ppo=PPOConfig(rollout_steps=256, epochs=1),
+        imitation={"demo_steps": 300, "pretrain_epochs": 1},
+    )  # fmt: skip
+    result = mod.probe(cfg, tmp_path / "work", list(mod.VARIANTS), iterations=1)
+    before = result["pretrained_eval"]["eval_mean_steps"]
+    variants = result["variants"]
+    assert set(variants) == set(mod.VARIANTS)
+    # Same evaluation episodes for all: a policy no update touched scores exactly what it scored before.
+    assert variants["frozen"]["eval"]["eval_mean_steps"] == before
+    assert variants["critic-only"]["eval"]["eval_mean_steps"] == before
+    assert variants["frozen"]["iterations"][0]["approx_kl"] == 0.0
+    assert variants["thesis"]["iterations"][0]["approx_kl"] > 0.0
+    # shared-adam repeats the same pretraining (same seeds) through the online optimiser.
+    assert "pretrained_eval" in variants["shared-adam"]
