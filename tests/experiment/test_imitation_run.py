@@ -144,6 +144,24 @@ def test_pretrain_changes_the_policy_before_iteration_one(tmp_path: Path) -> Non
     assert len(losses) == 10 and losses[-1] < losses[0]
 
 
+def test_pretrain_lr_sets_the_pretraining_rate_apart_from_the_online_one(tmp_path: Path) -> None:
+    def pretrained(ppo_lr: float, pretrain_lr: float | None, where: str) -> dict[str, torch.Tensor]:
+        im = ImitationConfig(demo_steps=400, bc="pretrain", pretrain_epochs=2, pretrain_lr=pretrain_lr)
+        cfg = resolve(dataclasses.replace(OURS, ppo=dataclasses.replace(OURS.ppo, lr=ppo_lr), imitation=im))
+        (tmp_path / where).mkdir()
+        learner, _ = run_mod.setup_run(cfg, tmp_path / where)
+        assert learner.optimizer.param_groups[0]["lr"] == ppo_lr  # the online rate is untouched
+        return learner.policy.state_dict()
+
+    thesis = pretrained(1e-3, None, "a")  # default: pretraining at ppo.lr
+    split = pretrained(1e-4, 1e-3, "b")
+    slow = pretrained(1e-4, None, "c")
+    assert all(torch.equal(v, split[k]) for k, v in thesis.items())
+    assert any(not torch.equal(v, slow[k]) for k, v in thesis.items())
+    with pytest.raises(TeamGailError, match=r"imitation\.pretrain_lr"):
+        resolve(dataclasses.replace(OURS, imitation=ImitationConfig(bc="pretrain", pretrain_lr=0.0)))
+
+
 def test_demos_file_is_validated_before_the_run_starts(tmp_path: Path) -> None:
     other = save_demonstrations(tmp_path / "pp.h5", collect_demonstrations("pp-5x5", 50, seed=0, num_envs=4))
     with pytest.raises(TeamGailError, match="not 'pcp-5x5'"):

@@ -108,6 +108,9 @@ def test_bad_specs_fail_with_one_clear_error(tmp_path: Path, body: str, needle: 
         ("control", 9),
         ("policy_lr", 9),
         ("reward", 9),
+        ("absorbing", 45),
+        ("pretrain_lr", 6),
+        ("grid-easy", 108),
     ],
 )
 def test_checked_in_specs_validate(tmp_path: Path, name: str, trials: int) -> None:
@@ -115,6 +118,11 @@ def test_checked_in_specs_validate(tmp_path: Path, name: str, trials: int) -> No
     assert len(spec.trials) == trials
     seeds = {t.seed for t in spec.trials}
     assert seeds == {0} if name == "table2" else seeds == {0, 1, 2}
+
+
+def test_every_checked_in_spec_is_validated_above() -> None:
+    marks = next(m for m in test_checked_in_specs_validate.pytestmark if m.name == "parametrize")
+    assert {name for name, _ in marks.args[1]} == {p.stem for p in EXPERIMENTS.glob("*.toml")}
 
 
 def test_fig_specs_encode_the_thesis_settings(tmp_path: Path) -> None:

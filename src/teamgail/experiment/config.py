@@ -95,6 +95,10 @@ class ImitationConfig:
     """Demo segments per BC batch (default: ppo.segments_per_minibatch); segment length is ppo.segment_length."""
     pretrain_epochs: int = 10
     """Passes over the demonstrations with bc pretrain."""
+    pretrain_lr: float | None = None
+    """Adam lr of the bc pretrain epochs (default: ppo.lr, the thesis' one rate). At ppo.lr 1e-3 the first
+    online iteration undoes a pretrained pcp-10x10 team; ppo.lr 1e-4 after pretraining at 1e-3 keeps it
+    (experiments/pretrain_probe.py, docs/results.md Fig. 6)."""
     demo_steps: int = 10_000
     """Transitions of expert demonstrations generated when no --demos file is given (thesis: 10,000)."""
     demo_seed: int | None = None
@@ -271,9 +275,9 @@ def validate(cfg: TrainConfig) -> None:
 def _validate_imitation(cfg: TrainConfig) -> None:
     """The imitation fields and their combinations with the method and the comm mode."""
     im, comm = cfg.imitation, cfg.model.comm
-    for name in ("disc_lr", "reconstruction", "bc_weight"):
+    for name in ("disc_lr", "pretrain_lr", "reconstruction", "bc_weight"):
         value = getattr(im, name)
-        if value is not None and (not math.isfinite(value) or value < 0 or (name == "disc_lr" and value == 0)):
+        if value is not None and (not math.isfinite(value) or value < 0 or (name.endswith("_lr") and value == 0)):
             raise TeamGailError(f"imitation.{name} must be a finite number ≥ 0 (lr > 0), got {value}.")
     for name in ("disc_hidden", "disc_batch", "reverse_hidden", "bc_segments", "pretrain_epochs", "demo_steps"):
         value = getattr(im, name)

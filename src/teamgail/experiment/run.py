@@ -146,9 +146,9 @@ def setup_run(cfg: TrainConfig, run_dir: Path, state: dict[str, Any] | None = No
         assert imitation.bc is not None
         # Offline BC epochs before iteration 1 (thesis §4.4). A run that dies before its first checkpoint
         # restarts from scratch and repeats them exactly (same seeds).
-        losses = bc_pretrain(
-            learner.policy, imitation.bc, cfg.imitation.pretrain_epochs, cfg.ppo.lr, cfg.ppo.max_grad_norm
-        )
+        im = cfg.imitation
+        lr = im.pretrain_lr if im.pretrain_lr is not None else cfg.ppo.lr
+        losses = bc_pretrain(learner.policy, imitation.bc, im.pretrain_epochs, lr, cfg.ppo.max_grad_norm)
         write_text(run_dir / "pretrain.json", json.dumps({"bc_loss_per_epoch": losses}, indent=2) + "\n")
     return learner, imitation
 
