@@ -30,6 +30,7 @@ SWEEP_FIGURES: dict[str, tuple[list[str], list[str], list[str]]] = {
     "fig5": (["fig5"], [], []),
     "fig6": (["fig6"], [], []),
     "absorbing": (["absorbing"], [], []),  # beyond the thesis: the termination bias removed (DAC)
+    "pretrain-lr": (["pretrain-lr"], [], []),  # beyond the thesis: BC pretraining, online lr 1e-3 vs 1e-4
 }
 """docs/figures/<name>: (the results/<spec> dirs drawn together, the env panels, the lines; [] = all)."""
 
