@@ -63,10 +63,8 @@ def run_variant(cfg: TrainConfig, run_dir: Path, state: dict[str, Any], name: st
         learner, imitation = build_run(cfg, demonstrations(cfg, run_dir))
         assert imitation is not None and imitation.bc is not None
         policy_params = list(learner.policy.parameters())
-        im = cfg.imitation
-        lr = im.pretrain_lr if im.pretrain_lr is not None else cfg.ppo.lr  # as setup_run
         bc_pretrain(
-            learner.policy, imitation.bc, im.pretrain_epochs, lr, cfg.ppo.max_grad_norm,
+            learner.policy, imitation.bc, cfg.imitation.pretrain_epochs, cfg.ppo.lr, cfg.ppo.max_grad_norm,
             optimizer=learner.optimizer, params=policy_params,
         )  # fmt: skip
         pretrained = evaluate(cfg, learner, 0)
