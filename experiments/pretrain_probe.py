@@ -63,6 +63,7 @@ def run_variant(cfg: TrainConfig, run_dir: Path, state: dict[str, Any], name: st
         learner, imitation = build_run(cfg, demonstrations(cfg, run_dir))
         assert imitation is not None and imitation.bc is not None
         policy_params = list(learner.policy.parameters())
+        # With optimizer= the online Adam's own rate (ppo.lr) applies; the lr argument is unused.
         bc_pretrain(
             learner.policy, imitation.bc, cfg.imitation.pretrain_epochs, cfg.ppo.lr, cfg.ppo.max_grad_norm,
             optimizer=learner.optimizer, params=policy_params,
