@@ -38,6 +38,8 @@ from teamgail.experiment.config import ImitationConfig, TrainConfig, resolve
 from teamgail.experiment.run import demonstrations, evaluate, setup_run
 
 VARIANTS = ("frozen", "critic-only", "thesis", "lr-1e-4", "shared-adam")
+ONLINE_LR = {"frozen": 0.0, "lr-1e-4": 1e-4}
+"""The variants that only change the online Adam's rate after pretraining."""
 LOGGED = ("mean_episode_length", "episodes", "approx_kl", "clip_frac", "entropy", "value_loss")
 
 
@@ -73,12 +75,9 @@ def run_variant(cfg: TrainConfig, run_dir: Path, state: dict[str, Any], name: st
     learner, imitation = setup_run(cfg, run_dir, state=state)
     assert imitation is not None
     groups = learner.optimizer.param_groups
-    if name == "frozen":
+    if name in ONLINE_LR:
         for group in groups:
-            group["lr"] = 0.0
-    elif name == "lr-1e-4":
-        for group in groups:
-            group["lr"] = 1e-4
+            group["lr"] = ONLINE_LR[name]
     elif name == "critic-only":
         policy_ids = {id(p) for p in learner.policy.parameters()}
         for group in groups:
