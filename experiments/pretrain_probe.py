@@ -13,7 +13,11 @@ iterations under each variant and evaluates again:
 - ``thesis``: the run as configured (policy lr 10^-3, Appendix A);
 - ``lr-1e-4``: the same with the online Adam lr lowered to 1e-4 after pretraining;
 - ``shared-adam``: pretrained with the online optimiser itself, so PPO's first steps start from BC's
-  Adam moments instead of a fresh Adam's sign-like first steps.
+  Adam moments instead of a fresh Adam's sign-like first steps;
+- ``fused-pretrain``: pretrained with a fresh Adam as usual but its fused kernel (the online
+  optimiser's), which tells ``shared-adam``'s effect apart from the kernel's rounding.
+
+The pretraining variants record their BC loss per epoch next to the standard pretraining's.
 
 Every evaluation uses the same fresh episodes (the run's iteration-0 evaluation seed), so the
 figures differ only by the policy. Prints one line per variant and writes them as JSON.
@@ -37,7 +41,9 @@ from teamgail.experiment.checkpoint import run_state
 from teamgail.experiment.config import ImitationConfig, TrainConfig, resolve
 from teamgail.experiment.run import demonstrations, evaluate, setup_run
 
-VARIANTS = ("frozen", "critic-only", "thesis", "lr-1e-4", "shared-adam")
+VARIANTS = ("frozen", "critic-only", "thesis", "lr-1e-4", "shared-adam", "fused-pretrain")
+PRETRAINING = ("shared-adam", "fused-pretrain")
+"""The variants that pretrain anew instead of starting from the shared pretrained state."""
 ONLINE_LR = {"frozen": 0.0, "lr-1e-4": 1e-4}
 """The variants that only change the online Adam's rate after pretraining."""
 LOGGED = ("mean_episode_length", "episodes", "approx_kl", "clip_frac", "entropy", "value_loss")
@@ -60,18 +66,24 @@ def _iterate(cfg: TrainConfig, learner: Any, imitation: Any, iterations: int) ->
 
 
 def run_variant(cfg: TrainConfig, run_dir: Path, state: dict[str, Any], name: str, iterations: int) -> dict[str, Any]:
-    """One variant from the pretrained ``state`` (``shared-adam`` pretrains anew with the online Adam)."""
-    if name == "shared-adam":
+    """One variant from the pretrained ``state`` (the ``PRETRAINING`` ones pretrain anew, same seeds)."""
+    if name in PRETRAINING:
         learner, imitation = build_run(cfg, demonstrations(cfg, run_dir))
         assert imitation is not None and imitation.bc is not None
         policy_params = list(learner.policy.parameters())
-        # With optimizer= the online Adam's own rate (ppo.lr) applies; the lr argument is unused.
-        bc_pretrain(
-            learner.policy, imitation.bc, cfg.imitation.pretrain_epochs, cfg.ppo.lr, cfg.ppo.max_grad_norm,
-            optimizer=learner.optimizer, params=policy_params,
+        lr = cfg.imitation.pretrain_lr if cfg.imitation.pretrain_lr is not None else cfg.ppo.lr
+        # shared-adam: the online Adam at its own rate (ppo.lr); fused-pretrain: a fresh fused Adam at
+        # setup_run's rate and eps. bc_pretrain's lr argument is unused when optimizer= is given.
+        opt = learner.optimizer
+        if name == "fused-pretrain":
+            opt = torch.optim.Adam(policy_params, lr=lr, eps=cfg.ppo.adam_eps, fused=True)
+        losses = bc_pretrain(
+            learner.policy, imitation.bc, cfg.imitation.pretrain_epochs, lr, cfg.ppo.max_grad_norm,
+            optimizer=opt, params=policy_params,
         )  # fmt: skip
         pretrained = evaluate(cfg, learner, 0)
-        return {"pretrained_eval": pretrained, **_iterate(cfg, learner, imitation, iterations)}
+        out = _iterate(cfg, learner, imitation, iterations)
+        return {"bc_loss_per_epoch": losses, "pretrained_eval": pretrained, **out}
     learner, imitation = setup_run(cfg, run_dir, state=state)
     assert imitation is not None
     groups = learner.optimizer.param_groups
@@ -97,6 +109,7 @@ def probe(cfg: TrainConfig, run_dir: Path, variants: list[str], iterations: int)
         "ppo_lr": cfg.ppo.lr,
         "eval_episodes": cfg.eval_episodes,
         "pretrain_seconds": time.perf_counter() - t0,
+        "bc_loss_per_epoch": json.loads((run_dir / "pretrain.json").read_text())["bc_loss_per_epoch"],
         "pretrained_eval": evaluate(cfg, learner, 0),
         "variants": {},
     }
@@ -107,6 +120,8 @@ def probe(cfg: TrainConfig, run_dir: Path, variants: list[str], iterations: int)
         result["variants"][name] = out
         kls = ", ".join(f"{r['approx_kl']:.3f}" for r in out["iterations"])
         steps = out["eval"]["eval_mean_steps"]
+        if "pretrained_eval" in out:
+            print(f"{name}: pretrained {out['pretrained_eval']['eval_mean_steps']:.2f} steps per episode", flush=True)
         print(f"{name}: {steps:.2f} steps per episode after {iterations} (KL {kls})", flush=True)
     return result
 

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
+
 from teamgail.algos.ppo import PPOConfig
 
 
@@ -22,5 +24,8 @@ def test_frozen_and_critic_only_leave_the_pretrained_policy_as_it_was(tmp_path: 
     assert variants["critic-only"]["eval"]["eval_mean_steps"] == before
     assert variants["frozen"]["iterations"][0]["approx_kl"] == 0.0
     assert variants["thesis"]["iterations"][0]["approx_kl"] > 0.0
-    # shared-adam repeats the same pretraining (same seeds) through the online optimiser.
-    assert "pretrained_eval" in variants["shared-adam"]
+    # shared-adam and fused-pretrain repeat the same pretraining (same seeds, same batches) through
+    # another Adam: the same loss up to the kernels' rounding.
+    for name in mod.PRETRAINING:
+        assert "pretrained_eval" in variants[name]
+        assert variants[name]["bc_loss_per_epoch"] == pytest.approx(result["bc_loss_per_epoch"], rel=1e-3)
