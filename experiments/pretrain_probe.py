@@ -39,7 +39,7 @@ from teamgail.atomic import write_text
 from teamgail.experiment.build import build_run
 from teamgail.experiment.checkpoint import run_state
 from teamgail.experiment.config import ImitationConfig, TrainConfig, resolve
-from teamgail.experiment.run import demonstrations, evaluate, setup_run
+from teamgail.experiment.run import demonstrations, evaluate, pretrain_lr, setup_run
 
 VARIANTS = ("frozen", "critic-only", "thesis", "lr-1e-4", "shared-adam", "fused-pretrain")
 PRETRAINING = ("shared-adam", "fused-pretrain")
@@ -71,7 +71,7 @@ def run_variant(cfg: TrainConfig, run_dir: Path, state: dict[str, Any], name: st
         learner, imitation = build_run(cfg, demonstrations(cfg, run_dir))
         assert imitation is not None and imitation.bc is not None
         policy_params = list(learner.policy.parameters())
-        lr = cfg.imitation.pretrain_lr if cfg.imitation.pretrain_lr is not None else cfg.ppo.lr
+        lr = pretrain_lr(cfg)
         # shared-adam: the online Adam at its own rate (ppo.lr); fused-pretrain: a fresh fused Adam at
         # setup_run's rate and eps. bc_pretrain's lr argument is unused when optimizer= is given.
         opt = learner.optimizer

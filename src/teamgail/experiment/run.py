@@ -137,6 +137,11 @@ def demonstrations(cfg: TrainConfig, run_dir: Path) -> Demonstrations | None:
     return demos
 
 
+def pretrain_lr(cfg: TrainConfig) -> float:
+    """BC pretraining's Adam rate: ``imitation.pretrain_lr``, or the online ``ppo.lr`` when unset."""
+    return cfg.imitation.pretrain_lr if cfg.imitation.pretrain_lr is not None else cfg.ppo.lr
+
+
 def setup_run(cfg: TrainConfig, run_dir: Path, state: dict[str, Any] | None = None) -> tuple[Learner, Imitation | None]:
     """Build the learner (and Imitation), then restore ``state`` or, in a fresh run with bc pretrain, pretrain."""
     learner, imitation = build_run(cfg, demonstrations(cfg, run_dir))
@@ -146,9 +151,8 @@ def setup_run(cfg: TrainConfig, run_dir: Path, state: dict[str, Any] | None = No
         assert imitation.bc is not None
         # Offline BC epochs before iteration 1 (thesis §4.4). A run that dies before its first checkpoint
         # restarts from scratch and repeats them exactly (same seeds).
-        im = cfg.imitation
-        lr = im.pretrain_lr if im.pretrain_lr is not None else cfg.ppo.lr
-        losses = bc_pretrain(learner.policy, imitation.bc, im.pretrain_epochs, lr, cfg.ppo.max_grad_norm)
+        epochs = cfg.imitation.pretrain_epochs
+        losses = bc_pretrain(learner.policy, imitation.bc, epochs, pretrain_lr(cfg), cfg.ppo.max_grad_norm)
         write_text(run_dir / "pretrain.json", json.dumps({"bc_loss_per_epoch": losses}, indent=2) + "\n")
     return learner, imitation
 
