@@ -3,8 +3,13 @@
 .venv/bin/python experiments/metric_tails.py results/absorbing/*/env=pp-5x5/seed0 --columns mean_episode_length \
     absorbing_logit absorbing_share_policy disc_logit_expert disc_logit_policy --last 100
 
+.venv/bin/python experiments/metric_tails.py results/fig4/*/env=pcp-10x10/seed0 --columns eval_mean_steps \
+    --at 30 110 190
+
 Reads each run's metrics.csv (through a shared trial's ``shared.json``) and prints one markdown row
-per run; a column a run did not log shows as "—". Nothing is recomputed or trained.
+per run; a column a run did not log shows as "—". With ``--at`` it prints the logged values at those
+iterations instead of tail means (the "the logged evaluations read ... at iteration ..." figures).
+Nothing is recomputed or trained.
 """
 
 from __future__ import annotations
@@ -28,23 +33,36 @@ def tail_means(run: Path, columns: list[str], last: int) -> dict[str, float]:
     return out
 
 
+def values_at(run: Path, columns: list[str], iterations: list[int]) -> dict[str, float]:
+    """``{"<col>@<it>": value}`` from the rows of ``run``'s metrics.csv at ``iterations`` (NaN where not logged)."""
+    rows = {int(float(r["iteration"])): r for r in MetricsFile.read(data_dir(run) / "metrics.csv")}
+    out = {}
+    for col in columns:
+        for it in iterations:
+            cell = rows.get(it, {}).get(col)
+            out[f"{col}@{it}"] = float(cell) if cell not in (None, "") else float("nan")
+    return out
+
+
 def main() -> None:
     """Parse the flags, print the table."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", nargs="+", type=Path, help="run directories (each with a metrics.csv)")
     parser.add_argument("--columns", nargs="+", default=["mean_episode_length"], help="metrics.csv columns")
     parser.add_argument("--last", type=int, default=100, help="iterations to average (default 100)")
+    parser.add_argument("--at", nargs="+", type=int, help="print the values logged at these iterations instead")
     args = parser.parse_args()
     if args.last < 1:
         parser.error(f"--last must be at least 1, got {args.last}")
     missing = [str(r) for r in args.runs if not (data_dir(r) / "metrics.csv").is_file()]
     if missing:
         parser.error(f"no metrics.csv in {', '.join(missing)}")
-    print("| run | " + " | ".join(args.columns) + " |")
-    print("|---|" + "---|" * len(args.columns))
+    header = [f"{c}@{it}" for c in args.columns for it in args.at] if args.at else args.columns
+    print("| run | " + " | ".join(header) + " |")
+    print("|---|" + "---|" * len(header))
     for run in args.runs:
-        means = tail_means(run, args.columns, args.last)
-        cells = ["—" if math.isnan(v) else f"{v:.3f}" for v in means.values()]
+        values = values_at(run, args.columns, args.at) if args.at else tail_means(run, args.columns, args.last)
+        cells = ["—" if math.isnan(v) else f"{v:.3f}" for v in values.values()]
         print(f"| {run} | " + " | ".join(cells) + " |")
 
 
