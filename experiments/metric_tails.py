@@ -6,9 +6,13 @@
 .venv/bin/python experiments/metric_tails.py results/fig4/*/env=pcp-10x10/seed0 --columns eval_mean_steps \
     --at 30 110 190
 
+.venv/bin/python experiments/metric_tails.py results/control/control/env=pp-5x5/seed0 \
+    results/fig2/ours/env=pp-5x5/seed0 --between 41 60
+
 Reads each run's metrics.csv (through a shared trial's ``shared.json``) and prints one markdown row
 per run; a column a run did not log shows as "—". With ``--at`` it prints the logged values at those
-iterations instead of tail means (the "the logged evaluations read ... at iteration ..." figures).
+iterations instead of tail means (the "the logged evaluations read ... at iteration ..." figures); with
+``--between FIRST LAST`` it averages over those iterations (the "around iteration N" figures).
 Nothing is recomputed or trained.
 """
 
@@ -22,15 +26,25 @@ from teamgail.experiment.run import MetricsFile
 from teamgail.experiment.shared import data_dir
 
 
-def tail_means(run: Path, columns: list[str], last: int) -> dict[str, float]:
-    """Mean of each column over the last ``last`` rows of ``run``'s metrics.csv (NaN where never logged)."""
-    rows = MetricsFile.read(data_dir(run) / "metrics.csv")[-last:]  # drops a torn row of a running run
+def _means(rows: list[dict[str, str]], columns: list[str]) -> dict[str, float]:
+    """Mean of each column over ``rows``, blanks and NaN skipped (NaN where never logged)."""
     out = {}
     for col in columns:
         values = [float(r[col]) for r in rows if r.get(col) not in (None, "")]
         values = [v for v in values if not math.isnan(v)]
         out[col] = sum(values) / len(values) if values else float("nan")
     return out
+
+
+def tail_means(run: Path, columns: list[str], last: int) -> dict[str, float]:
+    """Mean of each column over the last ``last`` rows of ``run``'s metrics.csv (NaN where never logged)."""
+    return _means(MetricsFile.read(data_dir(run) / "metrics.csv")[-last:], columns)  # drops a torn last row
+
+
+def window_means(run: Path, columns: list[str], first: int, last: int) -> dict[str, float]:
+    """Mean of each column over the rows of iterations ``first``..``last`` (inclusive) of ``run``'s metrics.csv."""
+    rows = MetricsFile.read(data_dir(run) / "metrics.csv")
+    return _means([r for r in rows if first <= int(float(r["iteration"])) <= last], columns)
 
 
 def values_at(run: Path, columns: list[str], iterations: list[int]) -> dict[str, float]:
@@ -51,9 +65,20 @@ def main() -> None:
     parser.add_argument("--columns", nargs="+", default=["mean_episode_length"], help="metrics.csv columns")
     parser.add_argument("--last", type=int, default=100, help="iterations to average (default 100)")
     parser.add_argument("--at", nargs="+", type=int, help="print the values logged at these iterations instead")
+    parser.add_argument(
+        "--between",
+        nargs=2,
+        type=int,
+        metavar=("FIRST", "LAST"),
+        help="average over iterations FIRST..LAST (inclusive) instead of the last N",
+    )
     args = parser.parse_args()
     if args.last < 1:
         parser.error(f"--last must be at least 1, got {args.last}")
+    if args.at and args.between:
+        parser.error("--at and --between are exclusive: give one")
+    if args.between and args.between[0] > args.between[1]:
+        parser.error(f"--between wants FIRST <= LAST, got {args.between[0]} {args.between[1]}")
     missing = [str(r) for r in args.runs if not (data_dir(r) / "metrics.csv").is_file()]
     if missing:
         parser.error(f"no metrics.csv in {', '.join(missing)}")
@@ -61,7 +86,12 @@ def main() -> None:
     print("| run | " + " | ".join(header) + " |")
     print("|---|" + "---|" * len(header))
     for run in args.runs:
-        values = values_at(run, args.columns, args.at) if args.at else tail_means(run, args.columns, args.last)
+        if args.at:
+            values = values_at(run, args.columns, args.at)
+        elif args.between:
+            values = window_means(run, args.columns, *args.between)
+        else:
+            values = tail_means(run, args.columns, args.last)
         cells = ["—" if math.isnan(v) else f"{v:.3f}" for v in values.values()]
         print(f"| {run} | " + " | ".join(cells) + " |")
 
