@@ -212,22 +212,27 @@ def evaluate(
     episodes: int = 100,
     seed: int = 12345,
     greedy: bool = False,
+    checkpoint: Literal["latest", "best"] = "latest",
 ) -> None:
-    """Evaluate a run's latest checkpoint: mean steps per episode (the thesis metric) and success rate.
+    """Evaluate a run's latest (or best) checkpoint: mean steps per episode (the thesis metric) and success rate.
 
     Args:
         run_dir: A run directory written by `teamgail train`.
         episodes: Episodes to play.
         seed: Evaluation seed.
         greedy: Most likely actions instead of sampled ones.
+        checkpoint: latest (checkpoint.pt, the policy as training left it) or best (best.pt, the policy at
+            its best logged evaluation; chosen on those evaluations' episodes, so its score there is
+            optimistic: evaluate it on fresh seeds, as this command does).
     """
     from teamgail.experiment.replay import evaluate_run
 
     _positive(episodes=episodes)
     _check_seed(seed)
     _run_dir(run_dir)
-    stats = evaluate_run(run_dir, episodes, seed, greedy)
-    print(f"{run_dir}: {stats.mean:.3f} ± {stats.std:.3f} steps per episode, success {stats.success_rate:.1%}")
+    stats = evaluate_run(run_dir, episodes, seed, greedy, checkpoint)
+    mean = f"{stats.mean:.3f} ± {stats.std:.3f} steps per episode"
+    print(f"{run_dir} ({checkpoint}): {mean}, success {stats.success_rate:.1%}")
 
 
 def render(
@@ -237,8 +242,9 @@ def render(
     greedy: bool = False,
     fps: int = 4,
     force: bool = False,
+    checkpoint: Literal["latest", "best"] = "latest",
 ) -> None:
-    """Write a GIF of one episode played by a run's latest checkpoint.
+    """Write a GIF of one episode played by a run's latest (or best) checkpoint.
 
     Args:
         run_dir: A run directory written by `teamgail train`.
@@ -247,6 +253,7 @@ def render(
         greedy: Most likely actions instead of sampled ones.
         fps: Frames per second.
         force: Overwrite an existing output file.
+        checkpoint: latest (checkpoint.pt) or best (best.pt, the policy at its best logged evaluation).
     """
     from teamgail.experiment.replay import render_run
 
@@ -254,7 +261,7 @@ def render(
     _check_seed(seed)
     _run_dir(run_dir)
     _writable(out, force)
-    n = render_run(run_dir, out, seed, greedy, fps)
+    n = render_run(run_dir, out, seed, greedy, fps, checkpoint)
     print(f"wrote {out}: {n} frames")
 
 

@@ -98,6 +98,8 @@ def check_run_files(run_dir: Path) -> dict[str, object]:
         load_config(run_dir / "config.json")
     if (run_dir / "checkpoint.pt").exists():
         found["checkpoint"] = int(load_checkpoint(run_dir / "checkpoint.pt")["iteration"])
+    if (run_dir / "best.pt").exists():
+        found["best"] = int(load_checkpoint(run_dir / "best.pt")["iteration"])
     metrics = run_dir / "metrics.csv"
     if metrics.exists():
         rows = MetricsFile.read(metrics)

@@ -58,6 +58,11 @@ def ws(tmp_path_factory: pytest.TempPathFactory) -> Path:
     (w / "run-nockpt" / "checkpoint.pt").unlink()
     shutil.copytree(w / "run-nockpt", w / "run-ckptdir")
     (w / "run-ckptdir" / "checkpoint.pt").mkdir()
+    shutil.copytree(w / "run", w / "run-nobest")
+    (w / "run-nobest" / "best.pt").unlink()
+    shutil.copytree(w / "run", w / "run-badbest")
+    best = (w / "run" / "best.pt").read_bytes()
+    (w / "run-badbest" / "best.pt").write_bytes(best[: len(best) // 2])
     shutil.copytree(w / "run", w / "run-badcfg")
     (w / "run-badcfg" / "config.json").write_text('{"env": ')
     shutil.copytree(w / "run", w / "run-othercfg")  # a config whose network does not match the checkpoint
@@ -168,6 +173,10 @@ CASES: list[tuple[list[str], list[str]]] = [
     (["eval", "{w}/run-othercfg"], ["does not match"]),
     (["eval", "{w}/run", "--episodes", "0"], ["--episodes"]),
     (["eval", "{w}/run", "--seed", "-1"], ["--seed"]),
+    (["eval", "{w}/run", "--checkpoint", "worst"], ["worst", "--checkpoint"]),
+    (["eval", "{w}/run-nobest", "--checkpoint", "best"], ["has no best.pt", "latest"]),
+    (["eval", "{w}/run-badbest", "--checkpoint", "best"], ["best.pt", "truncated"]),
+    (["render", "{w}/run-nobest", "--out", "{w}/x.gif", "--checkpoint", "best"], ["has no best.pt"]),
     (["render", "{w}/missing", "--out", "{w}/x.gif"], ["does not exist"]),
     (["render", "{w}/run-garbage", "--out", "{w}/x.gif"], ["checkpoint", "corrupt"]),
     (["render", "{w}/run-othercfg", "--out", "{w}/x.gif"], ["does not match"]),

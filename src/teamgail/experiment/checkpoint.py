@@ -79,6 +79,24 @@ def restore_learner(learner: Learner, state: dict[str, Any]) -> None:
         raise CheckpointError(f"checkpoint does not match this run's config ({_brief(err)}).") from None
 
 
+def best_state(learner: Learner, eval_mean_steps: float) -> dict[str, Any]:
+    """``best.pt``: the policy alone at its best logged evaluation, with where and how well it scored.
+
+    Policy weights only (no critic, optimiser or generators): it is for evaluating and rendering,
+    not for resuming, and a run that collapses late (a GAIL discriminator that suddenly separates)
+    keeps the team it had before.
+    """
+    return {
+        "format": FORMAT,
+        "version": VERSION,
+        "kind": "best",
+        "iteration": learner.iteration,
+        "env_steps": learner.env_steps,
+        "eval_mean_steps": float(eval_mean_steps),
+        "policy": learner.policy.state_dict(),
+    }
+
+
 def run_state(learner: Learner, imitation: Imitation | None) -> dict[str, Any]:
     """``learner_state`` plus, for imitation runs, the discriminator, its optimiser, reverse model and samplers."""
     state = learner_state(learner)

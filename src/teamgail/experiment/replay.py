@@ -1,8 +1,9 @@
-"""Using a finished (or running) run: rebuild its policy from the latest checkpoint to evaluate or render it."""
+"""Using a finished (or running) run: rebuild its policy from its latest or best checkpoint to evaluate or render it."""
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 import torch
 
@@ -15,15 +16,28 @@ from teamgail.experiment.shared import data_dir
 from teamgail.experts.evaluate import EpisodeStats
 from teamgail.nn.policy import TeamPolicy
 
+Which = Literal["latest", "best"]
+"""latest: checkpoint.pt, the policy as training left it; best: best.pt, the policy at its best logged evaluation."""
 
-def load_run_policy(run_dir: Path) -> tuple[TeamPolicy, object]:
-    """The policy of ``run_dir``'s checkpoint and the run's resolved config (a shared trial: its run's)."""
+CHECKPOINT_FILES: dict[str, str] = {"latest": "checkpoint.pt", "best": "best.pt"}
+
+
+def load_run_policy(run_dir: Path, checkpoint: Which = "latest") -> tuple[TeamPolicy, object]:
+    """The policy of ``run_dir``'s latest or best checkpoint and its resolved config (a shared trial: its run's)."""
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise TeamGailError(f"run directory {run_dir} does not exist.")
+    if checkpoint not in CHECKPOINT_FILES:
+        raise TeamGailError(f"checkpoint must be one of {', '.join(CHECKPOINT_FILES)}, got {checkpoint!r}.")
     run_dir = data_dir(run_dir)
     cfg = resolve(load_config(run_dir / "config.json"))
-    state = load_checkpoint(run_dir / "checkpoint.pt")
+    path = run_dir / CHECKPOINT_FILES[checkpoint]
+    if checkpoint == "best" and not path.exists() and (run_dir / "checkpoint.pt").exists():
+        raise CheckpointError(
+            f"{run_dir} has no best.pt (it is written at the run's first evaluation, by teamgail versions that "
+            "keep it); use the latest checkpoint instead."
+        )
+    state = load_checkpoint(path)
     env = build_env(cfg, 1, 0)
     policy = build_policy(cfg, env, torch.Generator().manual_seed(0))
     try:
@@ -33,18 +47,22 @@ def load_run_policy(run_dir: Path) -> tuple[TeamPolicy, object]:
     return policy, cfg
 
 
-def evaluate_run(run_dir: Path, episodes: int, seed: int, greedy: bool = False) -> EpisodeStats:
-    """Evaluate the run's latest checkpoint over ``episodes`` fresh episodes."""
-    policy, cfg = load_run_policy(run_dir)
+def evaluate_run(
+    run_dir: Path, episodes: int, seed: int, greedy: bool = False, checkpoint: Which = "latest"
+) -> EpisodeStats:
+    """Evaluate the run's latest (or best) checkpoint over ``episodes`` fresh episodes."""
+    policy, cfg = load_run_policy(run_dir, checkpoint)
     env = build_env(cfg, min(episodes, 100), seed)
     return evaluate_policy(policy, env, episodes, seed, greedy)
 
 
-def render_run(run_dir: Path, out: Path, seed: int, greedy: bool = False, fps: int = 4) -> int:
-    """Write a GIF of one episode of the run's latest checkpoint; returns the frame count."""
+def render_run(
+    run_dir: Path, out: Path, seed: int, greedy: bool = False, fps: int = 4, checkpoint: Which = "latest"
+) -> int:
+    """Write a GIF of one episode of the run's latest (or best) checkpoint; returns the frame count."""
     from teamgail.envs.render import record_episode, render_rgb, write_gif
 
-    policy, cfg = load_run_policy(run_dir)
+    policy, cfg = load_run_policy(run_dir, checkpoint)
     env = build_env(cfg, 1, seed)
     policy.eval()
     with torch.no_grad():

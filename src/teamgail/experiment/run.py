@@ -6,6 +6,7 @@ Run directory::
     metrics.csv        one row per iteration; eval_* columns filled at evaluation iterations
     tb/                TensorBoard events
     checkpoint.pt      the latest checkpoint (atomic; loaded with weights_only=True)
+    best.pt            the policy at its best (fewest steps per episode) logged evaluation so far
     summary.json       written when the run finishes
     demos-*.h5         imitation methods without --demos: the expert's demonstrations, generated once
     pretrain.json      bc pretrain: the mean BC loss of each offline epoch
@@ -37,7 +38,7 @@ from teamgail.atomic import write_text
 from teamgail.data.dataset import Demonstrations, load_demonstrations, save_demonstrations
 from teamgail.errors import TeamGailError
 from teamgail.experiment.build import build_env, build_run, demo_spec
-from teamgail.experiment.checkpoint import load_checkpoint, restore_run, run_state, save_checkpoint
+from teamgail.experiment.checkpoint import best_state, load_checkpoint, restore_run, run_state, save_checkpoint
 from teamgail.experiment.config import TrainConfig, load_config, resolve, to_dict
 from teamgail.experiment.evaluate import evaluate_policy
 from teamgail.experiment.health import HealthMonitor, NumericalError
@@ -214,6 +215,7 @@ def _loop(
     writer = SummaryWriter(str(run_dir / "tb"), purge_step=start + 1)
     bar = tqdm(total=cfg.iterations, initial=start, disable=not progress, desc=f"{cfg.env} {cfg.method}", unit="it")
     t0, last_eval = time.perf_counter(), float("nan")
+    best = _best_eval(MetricsFile.read(run_dir / "metrics.csv"))  # the kept rows: a resume repeats the rest
     hooks = {} if imitation is None else imitation.hooks()
     health, saved = HealthMonitor(), start
     modules = {"policy": learner.policy, "critic": learner.critic}
@@ -233,6 +235,9 @@ def _loop(
             if it % cfg.eval_every == 0 or it == cfg.iterations:
                 stats.update(evaluate(cfg, learner, it))
                 last_eval = stats["eval_mean_steps"]
+                if last_eval < best:  # strictly: the earliest of equal evaluations is kept; NaN never wins
+                    save_checkpoint(run_dir / "best.pt", best_state(learner, last_eval))
+                    best = last_eval
             metrics.append(stats)
             for k, v in stats.items():
                 if k != "iteration" and math.isfinite(v):
@@ -252,6 +257,12 @@ def _loop(
     return summary
 
 
+def _best_eval(rows: list[dict[str, str]]) -> float:
+    """The lowest logged ``eval_mean_steps`` of ``rows`` (inf when none was logged)."""
+    values = [float(r["eval_mean_steps"]) for r in rows if r.get("eval_mean_steps") not in (None, "")]
+    return min((v for v in values if not math.isnan(v)), default=math.inf)
+
+
 def evaluate(cfg: TrainConfig, learner: Learner, iteration: int) -> dict[str, float]:
     """Evaluate on fresh copies seeded from (seed, iteration), so training's generators are untouched."""
     eval_seed = 1_000_003 * (cfg.seed + 1) + iteration
@@ -266,6 +277,7 @@ def summarize_run(cfg: TrainConfig, run_dir: Path, wall: float) -> dict[str, Any
     evals = [r for r in rows if r.get("eval_mean_steps") not in (None, "")]
     last = rows[-1] if rows else {}
     final = evals[-1] if evals else {}
+    best = min(evals, key=lambda r: float(r["eval_mean_steps"]), default={})  # the first of equal minima
     return {
         "env": cfg.env,
         "method": cfg.method,
@@ -274,7 +286,8 @@ def summarize_run(cfg: TrainConfig, run_dir: Path, wall: float) -> dict[str, Any
         "env_steps": int(float(last.get("env_steps", 0))),
         "final_eval_mean_steps": float(final.get("eval_mean_steps", "nan")),
         "final_eval_success_rate": float(final.get("eval_success_rate", "nan")),
-        "best_eval_mean_steps": min((float(r["eval_mean_steps"]) for r in evals), default=float("nan")),
+        "best_eval_mean_steps": float(best.get("eval_mean_steps", "nan")),
+        "best_eval_iteration": int(float(best.get("iteration", 0))),
         "wall_seconds_last_session": wall,
         "run_dir": str(run_dir),
     }

@@ -1,0 +1,99 @@
+"""best.pt: the policy at the run's best logged evaluation, kept across resumes and loadable by eval/render."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import pytest
+import torch
+
+from teamgail.algos.ppo import PPOConfig
+from teamgail.experiment import run as run_mod
+from teamgail.experiment.checkpoint import CheckpointError, load_checkpoint
+from teamgail.experiment.config import TrainConfig
+from teamgail.experiment.replay import evaluate_run, load_run_policy
+
+TINY = TrainConfig(
+    env="pcp-5x5", iterations=2, num_envs=16, eval_every=1, eval_episodes=4, ppo=PPOConfig(rollout_steps=256, epochs=1)
+)
+
+EVALS = [30.0, 12.5, 18.0, 12.5, 9.0, 20.0]
+"""Scripted evaluations, one per iteration: the best is 9.0 at iteration 5; 12.5 ties at 2 and 4."""
+
+
+@pytest.fixture
+def scripted_evals(monkeypatch: pytest.MonkeyPatch) -> dict[int, torch.Tensor]:
+    """Every iteration evaluates to ``EVALS[it - 1]``; returns {iteration: a copy of a policy weight then}."""
+    weights: dict[int, torch.Tensor] = {}
+
+    def fake_evaluate(cfg: Any, learner: Any, it: int) -> dict[str, float]:
+        weights[it] = next(learner.policy.parameters()).detach().clone()
+        return {"eval_mean_steps": EVALS[it - 1], "eval_std_steps": 0.0, "eval_success_rate": 1.0}
+
+    monkeypatch.setattr(run_mod, "evaluate", fake_evaluate)
+    return weights
+
+
+CFG = dataclasses.replace(TINY, iterations=len(EVALS), eval_every=1, checkpoint_every=2)
+
+
+def _best(run_dir: Path) -> dict[str, Any]:
+    return load_checkpoint(run_dir / "best.pt")
+
+
+def test_best_pt_holds_the_policy_of_the_lowest_evaluation(tmp_path: Path, scripted_evals: dict) -> None:
+    summary = run_mod.train(CFG, run_dir=tmp_path / "r")
+    best = _best(tmp_path / "r")
+    assert best["kind"] == "best" and best["iteration"] == 5 and best["eval_mean_steps"] == 9.0
+    assert best["env_steps"] == 5 * CFG.ppo.rollout_steps
+    assert set(best) == {"format", "version", "kind", "iteration", "env_steps", "eval_mean_steps", "policy"}
+    first = next(iter(best["policy"].values()))
+    assert torch.equal(first, scripted_evals[5]) and not torch.equal(first, scripted_evals[6])
+    assert summary["best_eval_mean_steps"] == 9.0 and summary["best_eval_iteration"] == 5
+    # The latest checkpoint is the last iteration's policy, not the best one.
+    policy, _ = load_run_policy(tmp_path / "r", "latest")
+    assert torch.equal(next(policy.parameters()).detach(), scripted_evals[6])
+    policy, _ = load_run_policy(tmp_path / "r", "best")
+    assert torch.equal(next(policy.parameters()).detach(), scripted_evals[5])
+
+
+def test_ties_keep_the_earliest_evaluation(tmp_path: Path, scripted_evals: dict) -> None:
+    cfg = dataclasses.replace(CFG, iterations=4)  # evaluations 30, 12.5, 18, 12.5
+    summary = run_mod.train(cfg, run_dir=tmp_path / "r")
+    assert _best(tmp_path / "r")["iteration"] == 2 and summary["best_eval_iteration"] == 2
+
+
+def test_a_resumed_run_keeps_the_best_of_the_iterations_before_the_crash(
+    tmp_path: Path, scripted_evals: dict, killed_at: Callable[[int], Any]
+) -> None:
+    # Killed during iteration 6: checkpoint at 4, best.pt written at 5 (9.0), metrics rows 1..5. The resume
+    # drops row 5 and repeats iteration 5 (a resumed run is exact), so best.pt ends at 5 again, never at 6.
+    with killed_at(6):
+        run_mod.train(CFG, run_dir=tmp_path / "r")
+    assert _best(tmp_path / "r")["iteration"] == 5
+    run_mod.resume(tmp_path / "r")
+    assert _best(tmp_path / "r")["iteration"] == 5
+    # Killed during iteration 5: the best so far (12.5 at 2) survives the resume and is then beaten at 5.
+    with killed_at(5):
+        run_mod.train(CFG, run_dir=tmp_path / "s")
+    assert _best(tmp_path / "s")["iteration"] == 2
+    run_mod.resume(tmp_path / "s")
+    assert _best(tmp_path / "s")["iteration"] == 5
+    assert torch.equal(next(iter(_best(tmp_path / "s")["policy"].values())), scripted_evals[5])
+
+
+def test_best_eval_on_fresh_episodes_loads_the_best_policy(tmp_path: Path) -> None:
+    run_mod.train(TINY, run_dir=tmp_path / "r")
+    stats = evaluate_run(tmp_path / "r", episodes=4, seed=3, checkpoint="best")
+    assert stats.episodes == 4 and math.isfinite(stats.mean)
+
+
+def test_a_run_without_best_pt_says_so(tmp_path: Path) -> None:
+    run_mod.train(TINY, run_dir=tmp_path / "r")
+    (tmp_path / "r" / "best.pt").unlink()
+    with pytest.raises(CheckpointError, match=r"has no best\.pt"):
+        load_run_policy(tmp_path / "r", "best")
