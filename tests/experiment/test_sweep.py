@@ -110,6 +110,7 @@ def test_bad_specs_fail_with_one_clear_error(tmp_path: Path, body: str, needle: 
         ("reward", 9),
         ("absorbing", 45),
         ("pretrain_lr", 6),
+        ("kl_stop", 18),
         ("grid-easy", 108),
     ],
 )

@@ -136,7 +136,7 @@ def test_same_config_and_seed_give_identical_metrics_in_separate_processes(crash
 
 def test_sigkilled_train_leaves_loadable_files_and_resumes_to_identical_metrics(crashed: dict[str, Any]) -> None:
     root, log = crashed["root"], crashed["logs"]["killed"]
-    assert log["killed_running"] and crashed["codes"]["killed"] == -signal.SIGKILL, log
+    assert log["killed_running"] and crashed["codes"]["killed"] == -signal.SIGKILL, (log, crashed["codes"])
     found = check_run_files(root / "killed")
     assert found["summary"] is False and found["rows"] >= log["k"], found
     assert run_cli("train", "--resume", root / "killed", "--no-progress").rc == 0

@@ -9,6 +9,7 @@ issue) plug in per minibatch through ``extra_loss``; they see the same forward p
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -54,6 +55,10 @@ class PPOConfig:
     """Weight of the entropy bonus (the thesis uses none)."""
     normalize_rewards: bool = True
     """Divide rewards by the running std of the discounted return (``ReturnNormalizer``)."""
+    target_kl: float | None = None
+    """Stop the epochs at the first minibatch whose approx KL from the rollout policy exceeds this (None: never)."""
+    # Beyond the thesis (which has no such stop): the late collapses of docs/results.md follow single
+    # iterations with a mean KL of 0.25-0.35, against a median of 0.03.
 
     def __post_init__(self) -> None:
         positive = ("rollout_steps", "segment_length", "segments_per_minibatch", "epochs", "lr", "max_grad_norm")
@@ -62,6 +67,8 @@ class PPOConfig:
                 raise TeamGailError(f"PPOConfig.{name} must be positive, got {getattr(self, name)}.")
         if not (0.0 <= self.gamma <= 1.0 and 0.0 <= self.gae_lambda <= 1.0 and 0.0 < self.clip < 1.0):
             raise TeamGailError("PPOConfig needs gamma and gae_lambda in [0, 1] and clip in (0, 1).")
+        if self.target_kl is not None and not (self.target_kl > 0 and math.isfinite(self.target_kl)):
+            raise TeamGailError(f"PPOConfig.target_kl must be positive and finite (or None), got {self.target_kl}.")
 
 
 class Minibatch(NamedTuple):
@@ -162,7 +169,9 @@ def ppo_update(
 ) -> dict[str, float]:
     """``cfg.epochs`` passes of shuffled B-segment minibatches over the rollout; returns mean stats.
 
-    ``loss_fn`` replaces ``ppo_loss`` (e.g. its compiled form, algos/compile.py).
+    ``loss_fn`` replaces ``ppo_loss`` (e.g. its compiled form, algos/compile.py). With
+    ``cfg.target_kl`` the passes stop at the first minibatch whose KL exceeds it, without stepping on
+    it; ``ppo_updates`` counts the steps taken (epochs × minibatches without a stop).
     """
     seg = buf.segment_length
     obs = {k: to_segments(v, seg) for k, v in buf.obs.items()}
@@ -170,8 +179,10 @@ def ppo_update(
     h0 = buf.h_seg.reshape(-1, *buf.h_seg.shape[2:])  # [S, N, H], same s = k·E + e order
     n_seg = h0.shape[0]
     totals: dict[str, Tensor] = {}
-    updates = 0
+    updates, stopped = 0, False
     for _ in range(cfg.epochs):
+        if stopped:
+            break
         adv, ret = compute_advantages(critic, buf, rewards, cfg)  # current critic at every epoch (DESIGN)
         adv, ret = to_segments(adv, seg), to_segments(ret, seg)
         perm = torch.randperm(n_seg, generator=generator)
@@ -188,6 +199,9 @@ def ppo_update(
                 segments=idx,
             )
             loss, stats, mb = loss_fn(policy, critic, mb, cfg)
+            if cfg.target_kl is not None and float(stats["approx_kl"]) > cfg.target_kl:
+                stopped = True  # the policy has moved far enough from the one that collected the rollout
+                break
             if extra_loss is not None:
                 extra = extra_loss(mb)
                 loss = loss + extra
@@ -199,4 +213,4 @@ def ppo_update(
             for k, v in stats.items():
                 totals[k] = totals[k] + v if k in totals else v
             updates += 1
-    return {k: float(v) / updates for k, v in totals.items()}
+    return {**{k: float(v) / updates for k, v in totals.items()}, "ppo_updates": float(updates)}
