@@ -31,6 +31,7 @@ SWEEP_FIGURES: dict[str, tuple[list[str], list[str], list[str]]] = {
     "fig6": (["fig6"], [], []),
     "absorbing": (["absorbing"], [], []),  # beyond the thesis: the termination bias removed (DAC)
     "pretrain-lr": (["pretrain-lr"], [], []),  # beyond the thesis: BC pretraining, online lr 1e-3 vs 1e-4
+    "kl-stop": (["kl-stop"], [], []),  # beyond the thesis: pcp-10x10 discriminators with a PPO KL early stop
 }
 """docs/figures/<name>: (the results/<spec> dirs drawn together, the env panels, the lines; [] = all)."""
 
