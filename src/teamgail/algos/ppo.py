@@ -58,7 +58,7 @@ class PPOConfig:
     target_kl: float | None = None
     """Stop the epochs at the first minibatch whose approx KL from the rollout policy exceeds this (None: never)."""
     # Beyond the thesis (which has no such stop): the late collapses of docs/results.md follow single
-    # iterations with a mean KL of 0.25-0.35, against a median of 0.03.
+    # iterations with a mean KL of 0.25-0.35, against about 0.03 averaged over a run.
 
     def __post_init__(self) -> None:
         positive = ("rollout_steps", "segment_length", "segments_per_minibatch", "epochs", "lr", "max_grad_norm")
