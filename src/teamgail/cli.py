@@ -221,9 +221,7 @@ def evaluate(
         episodes: Episodes to play.
         seed: Evaluation seed.
         greedy: Most likely actions instead of sampled ones.
-        checkpoint: latest (checkpoint.pt, the policy as training left it) or best (best.pt, the policy at
-            its best logged evaluation; chosen on those evaluations' episodes, so its score there is
-            optimistic: evaluate it on fresh seeds, as this command does).
+        checkpoint: latest (checkpoint.pt, as training left it) or best (best.pt, its best logged evaluation's).
     """
     from teamgail.experiment.replay import evaluate_run
 
@@ -231,8 +229,8 @@ def evaluate(
     _check_seed(seed)
     _run_dir(run_dir)
     stats = evaluate_run(run_dir, episodes, seed, greedy, checkpoint)
-    mean = f"{stats.mean:.3f} ± {stats.std:.3f} steps per episode"
-    print(f"{run_dir} ({checkpoint}): {mean}, success {stats.success_rate:.1%}")
+    line = f"{stats.mean:.3f} ± {stats.std:.3f} steps per episode, success {stats.success_rate:.1%}"
+    print(f"{run_dir} ({checkpoint}): {line}")
 
 
 def render(
