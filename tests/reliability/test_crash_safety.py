@@ -28,7 +28,9 @@ from teamgail.data.dataset import load_demonstrations
 from teamgail.experiment import run as run_mod
 from teamgail.experiment.config import load_config
 
-FLAGS = [*TINY_FLAGS, "--iterations", "4"]  # the last value wins: 4 iterations leave room for a kill mid-run
+# The last value wins. 8 iterations leave 6 after the kill's k-th row (k ≤ 2): on a fast idle machine 2
+# iterations took less than the kill's delay (≤ 0.2 s), so a 4-iteration run could finish before the kill.
+FLAGS = [*TINY_FLAGS, "--iterations", "8"]
 DEMO_STEPS = 3000
 
 
@@ -128,7 +130,7 @@ def test_same_config_and_seed_give_identical_metrics_in_separate_processes(crash
     root, codes = crashed["root"], crashed["codes"]
     assert codes["a"] == 0, (root / "a.out").read_text()
     a = metric_values(root / "a")
-    assert len(a) == 4 and all(r["eval_mean_steps"] for r in a[1::2])
+    assert len(a) == 8 and all(r["eval_mean_steps"] for r in a[1::2])
     # the same run in this process (which has run other tests before), from the saved config
     run_mod.train(load_config(root / "a" / "config.json"), run_dir=root / "here")
     assert metric_values(root / "here") == a
