@@ -215,7 +215,8 @@ def _loop(
     writer = SummaryWriter(str(run_dir / "tb"), purge_step=start + 1)
     bar = tqdm(total=cfg.iterations, initial=start, disable=not progress, desc=f"{cfg.env} {cfg.method}", unit="it")
     t0, last_eval = time.perf_counter(), float("nan")
-    best = _best_eval(MetricsFile.read(run_dir / "metrics.csv"))  # the kept rows: a resume repeats the rest
+    kept_best = _best_eval_row(MetricsFile.read(run_dir / "metrics.csv"))  # the kept rows: a resume repeats the rest
+    best = float(kept_best["eval_mean_steps"]) if kept_best else math.inf
     hooks = {} if imitation is None else imitation.hooks()
     health, saved = HealthMonitor(), start
     modules = {"policy": learner.policy, "critic": learner.critic}
@@ -257,10 +258,11 @@ def _loop(
     return summary
 
 
-def _best_eval(rows: list[dict[str, str]]) -> float:
-    """The lowest logged ``eval_mean_steps`` of ``rows`` (inf when none was logged)."""
-    values = [float(r["eval_mean_steps"]) for r in rows if r.get("eval_mean_steps") not in (None, "")]
-    return min((v for v in values if not math.isnan(v)), default=math.inf)
+def _best_eval_row(rows: list[dict[str, str]]) -> dict[str, str]:
+    """The row of the lowest logged ``eval_mean_steps`` (the first of equal minima; NaN skipped; {} if none)."""
+    evals = [r for r in rows if r.get("eval_mean_steps") not in (None, "")]
+    finite = [r for r in evals if not math.isnan(float(r["eval_mean_steps"]))]
+    return min(finite, key=lambda r: float(r["eval_mean_steps"]), default={})
 
 
 def evaluate(cfg: TrainConfig, learner: Learner, iteration: int) -> dict[str, float]:
@@ -277,7 +279,7 @@ def summarize_run(cfg: TrainConfig, run_dir: Path, wall: float) -> dict[str, Any
     evals = [r for r in rows if r.get("eval_mean_steps") not in (None, "")]
     last = rows[-1] if rows else {}
     final = evals[-1] if evals else {}
-    best = min(evals, key=lambda r: float(r["eval_mean_steps"]), default={})  # the first of equal minima
+    best = _best_eval_row(rows)
     return {
         "env": cfg.env,
         "method": cfg.method,
