@@ -13,7 +13,7 @@ import torch
 
 from teamgail.algos.ppo import PPOConfig
 from teamgail.experiment import run as run_mod
-from teamgail.experiment.checkpoint import CheckpointError, load_checkpoint
+from teamgail.experiment.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from teamgail.experiment.config import TrainConfig
 from teamgail.experiment.replay import evaluate_run, load_run_policy
 
@@ -97,3 +97,47 @@ def test_a_run_without_best_pt_says_so(tmp_path: Path) -> None:
     (tmp_path / "r" / "best.pt").unlink()
     with pytest.raises(CheckpointError, match=r"has no best\.pt"):
         load_run_policy(tmp_path / "r", "best")
+
+
+def test_a_resume_that_does_not_repeat_the_dropped_best_restores_the_kept_one(
+    tmp_path: Path, scripted_evals: dict, killed_at: Callable[[int], Any], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # Killed during iteration 6: checkpoint at 4, best.pt written at 5 (9.0) by iterations the resume drops.
+    with killed_at(6):
+        run_mod.train(CFG, run_dir=tmp_path / "r")
+    assert _best(tmp_path / "r")["iteration"] == 5
+    kept = scripted_evals[2].clone()  # the policy of the best kept evaluation, 12.5 at iteration 2
+    # A user env restarts its episodes on resume, so the repeated iterations differ: here 5 scores 20.0.
+    monkeypatch.setitem(globals(), "EVALS", [30.0, 12.5, 18.0, 12.5, 20.0, 20.0])
+    summary = run_mod.resume(tmp_path / "r")
+    best = _best(tmp_path / "r")
+    assert best["iteration"] == 2 and best["eval_mean_steps"] == 12.5
+    assert torch.equal(next(iter(best["policy"].values())), kept)
+    assert summary["best_eval_iteration"] == 2  # summary.json and best.pt tell the same story
+
+
+def test_a_resume_rewrites_a_deleted_best_pt_from_the_checkpoint(
+    tmp_path: Path, scripted_evals: dict, killed_at: Callable[[int], Any]
+) -> None:
+    with killed_at(4):  # checkpoint at 2 holds the best so far (12.5 at 2); the resume then beats it at 5
+        run_mod.train(CFG, run_dir=tmp_path / "r")
+    (tmp_path / "r" / "best.pt").unlink()
+    saved = load_checkpoint(tmp_path / "r" / "checkpoint.pt")["best"]
+    assert saved["iteration"] == 2 and saved["eval_mean_steps"] == 12.5
+    with killed_at(1):  # the resume dies in its first iteration: best.pt is back before any training
+        run_mod.resume(tmp_path / "r")
+    assert _best(tmp_path / "r")["iteration"] == 2
+
+
+def test_a_checkpoint_whose_best_policy_does_not_fit_is_refused(
+    tmp_path: Path, killed_at: Callable[[int], Any]
+) -> None:
+    cfg = dataclasses.replace(CFG, iterations=4)
+    with killed_at(4):
+        run_mod.train(cfg, run_dir=tmp_path / "r")
+    path = tmp_path / "r" / "checkpoint.pt"
+    state = load_checkpoint(path)
+    state["best"]["policy"] = {"not.a.weight": torch.zeros(3)}
+    save_checkpoint(path, state)
+    with pytest.raises(CheckpointError, match="best policy does not match"):
+        run_mod.resume(tmp_path / "r")

@@ -24,7 +24,7 @@ from reliability_helpers import TINY
 from teamgail.algos.trainer import train_iteration
 from teamgail.errors import TeamGailError
 from teamgail.experiment import run as run_mod
-from teamgail.experiment.checkpoint import load_checkpoint, restore_run, run_state
+from teamgail.experiment.checkpoint import load_checkpoint, restore_run, restored_best, run_state
 from teamgail.experiment.config import ImitationConfig, ModelConfig, TrainConfig, load_config, resolve, to_dict
 
 FUZZ = settings(
@@ -141,9 +141,10 @@ def ckpt(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
 
 
 def _restore_or_refuse(ckpt: dict[str, Any], state: dict[str, Any]) -> bool:
-    """restore_run into the prepared run: True when accepted, False when refused with a TeamGailError."""
+    """restore_run (and the best-policy record) into the prepared run: True when accepted, False when refused."""
     try:
         restore_run(ckpt["learner"], ckpt["im"], state)
+        restored_best(ckpt["learner"], state)
         return True
     except TeamGailError:
         return False
@@ -235,7 +236,7 @@ def test_well_formed_checkpoints_with_wrong_content(ckpt: dict[str, Any], data: 
             pass
         finally:
             restore_run(learner, im, ckpt["state"])
-        assert run_state(learner, im).keys() == ckpt["state"].keys()
+        assert run_state(learner, im).keys() == ckpt["state"].keys() - {"best"}  # the loop adds its best record
 
 
 @pytest.mark.parametrize(

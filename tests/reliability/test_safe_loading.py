@@ -59,3 +59,15 @@ def test_foreign_torch_file_is_not_a_checkpoint(tmp_path: Path) -> None:
     torch.save({"w": torch.zeros(3)}, path)
     with pytest.raises(CheckpointError, match="not a teamgail checkpoint"):
         load_checkpoint(path)
+
+
+def test_a_record_flagged_as_encrypted_is_one_clear_error(tmp_path: Path) -> None:
+    # zipfile raises a bare RuntimeError for it (the fuzz test found this flipped flag bit)
+    path = tmp_path / "checkpoint.pt"
+    torch.save({"format": "teamgail-checkpoint", "version": 1, "w": torch.ones(3)}, path)
+    data = bytearray(path.read_bytes())
+    entry = data.rfind(b"PK\x01\x02")  # the central directory's last record entry
+    data[entry + 8] |= 0x01  # general-purpose flag bit 0: encrypted
+    path.write_bytes(bytes(data))
+    with pytest.raises(CheckpointError, match="encrypted records"):
+        load_checkpoint(path)

@@ -7,8 +7,10 @@ arrays are stored as tensors and the numpy generator state as a JSON string.
 
 from __future__ import annotations
 
+import copy
 import io
 import json
+import math
 import warnings
 import zipfile
 from pathlib import Path
@@ -93,16 +95,40 @@ def best_state(learner: Learner, eval_mean_steps: float) -> dict[str, Any]:
         "iteration": learner.iteration,
         "env_steps": learner.env_steps,
         "eval_mean_steps": float(eval_mean_steps),
-        "policy": learner.policy.state_dict(),
+        # copies, not the live tensors: the run keeps this state in memory until its next checkpoint
+        "policy": {k: v.detach().clone() for k, v in learner.policy.state_dict().items()},
     }
 
 
-def run_state(learner: Learner, imitation: Imitation | None) -> dict[str, Any]:
-    """``learner_state`` plus, for imitation runs, the discriminator, its optimiser, reverse model and samplers."""
+def run_state(learner: Learner, imitation: Imitation | None, best: dict[str, Any] | None = None) -> dict[str, Any]:
+    """``learner_state`` plus, for imitation runs, the discriminator, its optimiser, reverse model and samplers.
+
+    ``best`` (a ``best_state``) rides along, so a resume knows the best policy of the iterations it keeps
+    even when the dropped ones wrote a ``best.pt`` that its own trajectory does not repeat (user envs).
+    """
     state = learner_state(learner)
     if imitation is not None:
         state["imitation"] = imitation.state_dict()
+    if best is not None:
+        state["best"] = best
     return state
+
+
+def restored_best(learner: Learner, state: dict[str, Any]) -> dict[str, Any] | None:
+    """The checkpoint's ``best_state``, checked against this run's policy; None for checkpoints without one."""
+    best = state.get("best")
+    if best is None:
+        return None
+    try:
+        ok = isinstance(best, dict) and best.get("kind") == "best"
+        ok = ok and isinstance(best.get("iteration"), int) and 0 < best["iteration"] <= int(state["iteration"])
+        ok = ok and isinstance(best.get("eval_mean_steps"), float) and math.isfinite(best["eval_mean_steps"])
+        if not ok:
+            raise ValueError("its best entry is not a best-policy record of an iteration it has run")
+        copy.deepcopy(learner.policy).load_state_dict(best["policy"])  # strict: keys and shapes of this policy
+    except (KeyError, RuntimeError, ValueError, TypeError, AttributeError) as err:
+        raise CheckpointError(f"checkpoint's best policy does not match this run's config ({_brief(err)}).") from None
+    return best
 
 
 def restore_run(learner: Learner, imitation: Imitation | None, state: dict[str, Any]) -> None:
@@ -247,6 +273,8 @@ def _archive_problem(data: bytes) -> str | None:
             bad = archive.testzip()
     except (zipfile.BadZipFile, zipfile.LargeZipFile, EOFError, ValueError, NotImplementedError, OSError):
         return "it is corrupt or truncated (not a complete zip archive)"
+    except RuntimeError:  # zipfile's answer to a record flagged as encrypted (found by test_fuzz.py)
+        return "it holds encrypted records, so it was not written by torch.save"
     if bad is not None:
         return f"record {bad!r} fails its CRC check, so the file is corrupt"
     return None

@@ -38,7 +38,14 @@ from teamgail.atomic import write_text
 from teamgail.data.dataset import Demonstrations, load_demonstrations, save_demonstrations
 from teamgail.errors import TeamGailError
 from teamgail.experiment.build import build_env, build_run, demo_spec
-from teamgail.experiment.checkpoint import best_state, load_checkpoint, restore_run, run_state, save_checkpoint
+from teamgail.experiment.checkpoint import (
+    best_state,
+    load_checkpoint,
+    restore_run,
+    restored_best,
+    run_state,
+    save_checkpoint,
+)
 from teamgail.experiment.config import TrainConfig, load_config, resolve, to_dict
 from teamgail.experiment.evaluate import evaluate_policy
 from teamgail.experiment.health import HealthMonitor, NumericalError
@@ -112,7 +119,8 @@ def resume(run_dir: Path, progress: bool = False, compile: bool | None = None) -
                 "run).",
                 file=sys.stderr,
             )
-        return _run(cfg, run_dir, learner, imitation, progress)
+        best = restored_best(learner, state) if state is not None else None
+        return _run(cfg, run_dir, learner, imitation, progress, best)
 
 
 def demonstrations(cfg: TrainConfig, run_dir: Path) -> Demonstrations | None:
@@ -194,17 +202,27 @@ def _write_error(run_dir: Path, err: OSError) -> RunWriteError:
 
 
 def _run(
-    cfg: TrainConfig, run_dir: Path, learner: Learner, imitation: Imitation | None, progress: bool
+    cfg: TrainConfig,
+    run_dir: Path,
+    learner: Learner,
+    imitation: Imitation | None,
+    progress: bool,
+    best: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """The iteration loop; a failed write becomes one RunWriteError sentence."""
+    """The iteration loop from ``best`` (the checkpoint's ``best_state``); a failed write is one RunWriteError."""
     try:
-        return _loop(cfg, run_dir, learner, imitation, progress)
+        return _loop(cfg, run_dir, learner, imitation, progress, best)
     except OSError as err:
         raise _write_error(run_dir, err) from None
 
 
 def _loop(
-    cfg: TrainConfig, run_dir: Path, learner: Learner, imitation: Imitation | None, progress: bool
+    cfg: TrainConfig,
+    run_dir: Path,
+    learner: Learner,
+    imitation: Imitation | None,
+    progress: bool,
+    best_record: dict[str, Any] | None,
 ) -> dict[str, Any]:
     from torch.utils.tensorboard import SummaryWriter
     from tqdm import tqdm
@@ -215,8 +233,12 @@ def _loop(
     writer = SummaryWriter(str(run_dir / "tb"), purge_step=start + 1)
     bar = tqdm(total=cfg.iterations, initial=start, disable=not progress, desc=f"{cfg.env} {cfg.method}", unit="it")
     t0, last_eval = time.perf_counter(), float("nan")
-    kept_best = _best_eval_row(MetricsFile.read(run_dir / "metrics.csv"))  # the kept rows: a resume repeats the rest
-    best = float(kept_best["eval_mean_steps"]) if kept_best else math.inf
+    if best_record is not None:  # a resume: best.pt must be the kept iterations' best, not the dropped ones'
+        _restore_best_file(run_dir / "best.pt", best_record)
+        best = float(best_record["eval_mean_steps"])
+    else:  # a fresh run, or a checkpoint from before best records were kept in it
+        kept_best = _best_eval_row(MetricsFile.read(run_dir / "metrics.csv"))  # a resume repeats the rest
+        best = float(kept_best["eval_mean_steps"]) if kept_best else math.inf
     hooks = {} if imitation is None else imitation.hooks()
     health, saved = HealthMonitor(), start
     modules = {"policy": learner.policy, "critic": learner.critic}
@@ -237,7 +259,8 @@ def _loop(
                 stats.update(evaluate(cfg, learner, it))
                 last_eval = stats["eval_mean_steps"]
                 if last_eval < best:  # strictly: the earliest of equal evaluations is kept; NaN never wins
-                    save_checkpoint(run_dir / "best.pt", best_state(learner, last_eval))
+                    best_record = best_state(learner, last_eval)
+                    save_checkpoint(run_dir / "best.pt", best_record)
                     best = last_eval
             metrics.append(stats)
             for k, v in stats.items():
@@ -245,7 +268,7 @@ def _loop(
                     writer.add_scalar(k, v, it)
             if it % cfg.checkpoint_every == 0 or it == cfg.iterations:
                 writer.flush()
-                save_checkpoint(run_dir / "checkpoint.pt", run_state(learner, imitation))
+                save_checkpoint(run_dir / "checkpoint.pt", run_state(learner, imitation, best_record))
                 saved = it
             sps = (stats["env_steps"] / it) / max(1e-9, stats["time_iteration"])
             bar.set_postfix(env_steps_s=f"{sps:,.0f}", eval_steps=f"{last_eval:.2f}")
@@ -256,6 +279,21 @@ def _loop(
     summary = summarize_run(cfg, run_dir, time.perf_counter() - t0)
     write_text(run_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
     return summary
+
+
+def _restore_best_file(path: Path, best_record: dict[str, Any]) -> None:
+    """Rewrite ``best.pt`` from the checkpoint's record unless it already holds that iteration's policy.
+
+    On the built-in envs a resume repeats the dropped iterations exactly, so a best.pt they wrote would
+    come back anyway; a user env restarts its episodes (docs/custom_env.md), and without this the
+    dropped trajectory's best.pt would outlive a resumed run that never reaches it again.
+    """
+    try:
+        if int(load_checkpoint(path)["iteration"]) == best_record["iteration"]:
+            return
+    except TeamGailError:  # missing or damaged: write it again
+        pass
+    save_checkpoint(path, best_record)
 
 
 def _best_eval_row(rows: list[dict[str, str]]) -> dict[str, str]:
