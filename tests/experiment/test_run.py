@@ -16,6 +16,7 @@ import pytest
 from teamgail.algos.ppo import PPOConfig
 from teamgail.errors import TeamGailError
 from teamgail.experiment import run as run_mod
+from teamgail.experiment.checkpoint import load_checkpoint
 from teamgail.experiment.config import TrainConfig, from_dict, load_config, resolve, to_dict
 from teamgail.experiment.lock import RunBusyError, run_lock
 from teamgail.experiment.replay import evaluate_run, render_run
@@ -123,7 +124,7 @@ def test_a_run_on_a_user_env_resumes_with_fresh_episodes(
 ) -> None:
     """A foreign simulator cannot be checkpointed: resume restarts its episodes but keeps everything else."""
     monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[2]))
-    cfg = dataclasses.replace(TINY, env="examples.speaker_listener:make_env", num_envs=4)
+    cfg = dataclasses.replace(TINY, env="examples.speaker_listener:make_env", num_envs=4, eval_every=1)
     with killed_at(4):  # after the checkpoint at iteration 2 and one more row
         run_mod.train(cfg, run_dir=tmp_path / "crash")
     shutil.copytree(tmp_path / "crash", tmp_path / "copy")
@@ -132,6 +133,12 @@ def test_a_run_on_a_user_env_resumes_with_fresh_episodes(
     rows = run_mod.MetricsFile.read(tmp_path / "crash" / "metrics.csv")
     assert [int(float(r["iteration"])) for r in rows] == [1, 2, 3, 4]
     assert summary["iterations"] == 4 and summary["env_steps"] == 4 * 256
+    # best.pt is the best of the rows this run kept, whatever the lost iteration 3 had written
+    best = load_checkpoint(tmp_path / "crash" / "best.pt")
+    assert (best["iteration"], best["eval_mean_steps"]) == (
+        summary["best_eval_iteration"],
+        summary["best_eval_mean_steps"],
+    )
     # Repeatable: the fresh episodes are seeded from the checkpoint, so resuming the same crash agrees.
     again = run_mod.resume(tmp_path / "copy")
     assert _values(run_mod.MetricsFile.read(tmp_path / "copy" / "metrics.csv")) == _values(rows)
