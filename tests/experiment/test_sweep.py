@@ -109,7 +109,7 @@ def test_bad_specs_fail_with_one_clear_error(tmp_path: Path, body: str, needle: 
         ("policy_lr", 9),
         ("reward", 9),
         ("absorbing", 45),
-        ("pretrain_lr", 6),
+        ("pretrain_lr", 9),
         ("kl_stop", 18),
         ("grid-easy", 108),
     ],
