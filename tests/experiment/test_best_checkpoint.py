@@ -127,6 +127,10 @@ def test_a_resume_rewrites_a_deleted_best_pt_from_the_checkpoint(
     with killed_at(1):  # the resume dies in its first iteration: best.pt is back before any training
         run_mod.resume(tmp_path / "r")
     assert _best(tmp_path / "r")["iteration"] == 2
+    save_checkpoint(tmp_path / "r" / "best.pt", {"format": "teamgail-checkpoint", "version": 1})  # no record in it
+    with killed_at(1):
+        run_mod.resume(tmp_path / "r")
+    assert _best(tmp_path / "r")["iteration"] == 2
 
 
 def test_a_checkpoint_whose_best_policy_does_not_fit_is_refused(

@@ -207,11 +207,11 @@ def _run(
     learner: Learner,
     imitation: Imitation | None,
     progress: bool,
-    best: dict[str, Any] | None = None,
+    best_record: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """The iteration loop from ``best`` (the checkpoint's ``best_state``); a failed write is one RunWriteError."""
+    """The loop from ``best_record`` (the checkpoint's ``best_state``); a failed write is one RunWriteError."""
     try:
-        return _loop(cfg, run_dir, learner, imitation, progress, best)
+        return _loop(cfg, run_dir, learner, imitation, progress, best_record)
     except OSError as err:
         raise _write_error(run_dir, err) from None
 
@@ -291,7 +291,7 @@ def _restore_best_file(path: Path, best_record: dict[str, Any]) -> None:
     try:
         if int(load_checkpoint(path)["iteration"]) == best_record["iteration"]:
             return
-    except TeamGailError:  # missing or damaged: write it again
+    except (TeamGailError, KeyError, TypeError, ValueError):  # missing, damaged or not a best.pt: write it again
         pass
     save_checkpoint(path, best_record)
 
