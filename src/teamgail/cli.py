@@ -264,7 +264,7 @@ def render(
 
 
 def sweep(
-    spec: Annotated[Path, tyro.conf.Positional],
+    specs: Annotated[tuple[Path, ...], tyro.conf.Positional],
     backend: Literal["local", "ray"] = "local",
     workers: int | None = None,
     address: str | None = None,
@@ -276,10 +276,10 @@ def sweep(
     progress: bool = True,
     compile: bool = False,
 ) -> None:
-    """Run every trial of an experiment spec (experiments/*.toml): finished runs skipped, interrupted ones resumed.
+    """Run every trial of experiment specs (experiments/*.toml): finished runs skipped, interrupted ones resumed.
 
     Args:
-        spec: A TOML experiment spec (schema in teamgail.experiment.spec, e.g. experiments/fig2.toml).
+        specs: TOML experiment specs (schema in teamgail.experiment.spec, e.g. experiments/fig2.toml), in one pool.
         backend: local (a process pool on this machine) or ray (Ray Tune; a cluster via --address or RAY_ADDRESS).
         workers: Trials at once (local default: one per core; ray default: as the cluster's CPUs allow).
         address: Ray cluster address (ray backend only; default RAY_ADDRESS, else a local Ray instance).
@@ -295,7 +295,7 @@ def sweep(
 
     print(
         sweep_command(
-            spec, backend, workers, address, results, max_trials, iterations_override, dry_run, progress, only, compile
+            specs, backend, workers, address, results, max_trials, iterations_override, dry_run, progress, only, compile
         )
     )
 

@@ -89,7 +89,7 @@ def test_rerun_and_dry_run_name_the_shared_run(swept) -> None:
     again = run_sweep(_load(tmp, SECOND, "second"), workers=1, progress=False)
     assert {r["status"] for r in again["results"]} == {"skipped"}
     (tmp / "second.toml").write_text(SECOND)
-    text = sweep_command(tmp / "second.toml", "local", None, None, tmp / "res", None, None, True, False)
+    text = sweep_command([tmp / "second.toml"], "local", None, None, tmp / "res", None, None, True, False)
     source = (tmp / "res" / "first" / "ours" / "env=pp-5x5" / "seed0").resolve()
     assert f"= {source}" in text.splitlines()[0] and "done" in text.splitlines()[0]
     assert " = " not in text.splitlines()[1]  # local trained itself
@@ -137,7 +137,7 @@ def test_a_broken_pointer_fails_its_trial_and_the_sweep_goes_on(swept) -> None:
         assert rows["local env=pp-5x5 seed0"]["status"] == "skipped"
         # The dry run lists the broken trial with its error and still lists the others.
         (tmp / "second.toml").write_text(SECOND)
-        dry = sweep_command(tmp / "second.toml", "local", None, None, tmp / "res", None, None, True, False)
+        dry = sweep_command([tmp / "second.toml"], "local", None, None, tmp / "res", None, None, True, False)
         listing = dry.splitlines()
         assert listing[0].startswith("broken") and "not a valid shared-run file" in listing[0]
         assert listing[1].startswith("done") and listing[-1] == "2 of 2 trials of second"

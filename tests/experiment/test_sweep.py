@@ -104,7 +104,7 @@ def test_bad_specs_fail_with_one_clear_error(tmp_path: Path, body: str, needle: 
         ("fig6", 54),
         ("table2", 9),
         ("grid", 864),
-        ("disc_lr", 9),
+        ("disc_lr", 18),
         ("control", 9),
         ("policy_lr", 9),
         ("reward", 9),

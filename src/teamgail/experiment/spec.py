@@ -175,6 +175,15 @@ def select(spec: SweepSpec, only: list[str] | tuple[str, ...]) -> set[str]:
     env=fc-5x5``); a key or value the spec does not have is a TeamGailError, so a typo never
     silently selects nothing.
     """
+    return select_each([spec], only)[0]
+
+
+def select_each(specs: list[SweepSpec] | tuple[SweepSpec, ...], only: list[str] | tuple[str, ...]) -> list[set[str]]:
+    """``select`` over several specs at once: per spec, the labels of its matching trials.
+
+    A KEY=VALUE need only exist in one of the specs (``--only variant=bc-online`` picks fig6's
+    trials and none of fig5's); one that none of them has is still a TeamGailError.
+    """
     wanted: dict[str, set[str]] = {}
     for item in only:
         key, sep, value = item.partition("=")
@@ -182,17 +191,18 @@ def select(spec: SweepSpec, only: list[str] | tuple[str, ...]) -> set[str]:
             raise TeamGailError(f"--only takes KEY=VALUE (e.g. variant=ours, seed=0, env=pp-5x5), got {item!r}.")
         wanted.setdefault(key.strip(), set()).add(value.strip())
     offered: dict[str, set[str]] = {"variant": set(), "seed": set()}
-    for t in spec.trials:
+    for t in (t for spec in specs for t in spec.trials):
         for key, value in _keys(t).items():
             offered.setdefault(key, set()).add(value)
+    names = ", ".join(spec.name for spec in specs)
     for key, values in wanted.items():
         if key not in offered:
-            raise TeamGailError(f"--only key {key!r} is not in {spec.name}; known: {', '.join(offered)}.")
+            raise TeamGailError(f"--only key {key!r} is not in {names}; known: {', '.join(offered)}.")
         missing = sorted(values - offered[key])
         if missing:
             known = ", ".join(sorted(offered[key]))
-            raise TeamGailError(f"--only {key}={missing[0]} matches no trial of {spec.name}; {key} is one of {known}.")
-    return {t.label for t in spec.trials if all(_keys(t)[k] in v for k, v in wanted.items())}
+            raise TeamGailError(f"--only {key}={missing[0]} matches no trial of {names}; {key} is one of {known}.")
+    return [{t.label for t in spec.trials if all(_keys(t).get(k) in v for k, v in wanted.items())} for spec in specs]
 
 
 def _reuse(names: Any, where: str, kind: Kind, iterations_override: int | None, results: Path) -> tuple[Path, ...]:

@@ -24,10 +24,10 @@ from teamgail.errors import TeamGailError
 from teamgail.experiment.config import TrainConfig
 from teamgail.experiment.lock import RunBusyError
 from teamgail.experiment.shared import SHARED_FILE, data_dir, find_shared, link, same_config
-from teamgail.experiment.spec import ExpertTrialConfig, SweepSpec, Trial, load_spec, select
+from teamgail.experiment.spec import ExpertTrialConfig, SweepSpec, Trial, load_spec, select_each
 from teamgail.experiment.sweep_progress import SweepProgress
 
-__all__ = ["ResultFn", "load_spec", "run_local", "run_sweep", "run_trial", "sweep_command"]
+__all__ = ["ResultFn", "load_spec", "run_local", "run_sweep", "run_sweeps", "run_trial", "sweep_command"]
 
 ResultFn = Callable[[dict[str, Any]], None]
 """Called in the driver with each trial's result row as it arrives."""
@@ -148,37 +148,62 @@ def run_sweep(
 
     Writes and returns ``sweep.json``; the trials left out stay ``pending`` there.
     """
+    return run_sweeps([spec], backend, workers, address, max_trials, progress, only)[0]
+
+
+def run_sweeps(
+    specs: Sequence[SweepSpec],
+    backend: Literal["local", "ray"] = "local",
+    workers: int | None = None,
+    address: str | None = None,
+    max_trials: int | None = None,
+    progress: bool = True,
+    only: Sequence[str] = (),
+) -> list[dict[str, Any]]:
+    """``run_sweep`` over several specs in one pool: their unfinished trials queued in the order given.
+
+    Each spec keeps its own ``sweep.json``; ``max_trials`` counts over all of them. Returns the reports.
+    """
     if workers is not None and workers < 1:
         raise TeamGailError(f"--workers must be a positive integer, got {workers}.")
     if max_trials is not None and max_trials < 0:
         raise TeamGailError(f"--max-trials must be ≥ 0, got {max_trials}.")
-    chosen = select(spec, tuple(only))
-    results: dict[str, dict[str, Any]] = {}
+    roots = [spec.root for spec in specs]
+    for i, spec in enumerate(specs):
+        if spec.root in roots[:i]:  # the same results dir twice would run its trials twice at once
+            raise TeamGailError(f"spec {spec.name!r} is given twice; give each spec once.")
+    chosen = select_each(list(specs), tuple(only))
+    results: list[dict[str, dict[str, Any]]] = [{} for _ in specs]
+    owner: dict[str, int] = {}  # run dir -> index of its spec (labels may repeat across specs, run dirs do not)
     todo: list[Trial] = []
-    for t in spec.trials:
-        if _is_done(t):
-            results[t.label] = run_trial(t)  # cheap: checks the saved config, reads the summary
-        elif t.label in chosen and (max_trials is None or len(todo) < max_trials):
-            todo.append(t)
-        else:
-            results[t.label] = {"trial": t.label, "run_dir": str(t.run_dir), "status": "pending", "error": ""}
-    spec.root.mkdir(parents=True, exist_ok=True)
+    for i, (spec, picked) in enumerate(zip(specs, chosen)):
+        for t in spec.trials:
+            owner[str(t.run_dir)] = i
+            if _is_done(t):
+                results[i][t.label] = run_trial(t)  # cheap: checks the saved config, reads the summary
+            elif t.label in picked and (max_trials is None or len(todo) < max_trials):
+                todo.append(t)
+            else:
+                results[i][t.label] = {"trial": t.label, "run_dir": str(t.run_dir), "status": "pending", "error": ""}
+        spec.root.mkdir(parents=True, exist_ok=True)
+        _write_report(spec, results[i])
 
     def record(result: dict[str, Any]) -> None:
-        results[result["trial"]] = result
-        _write_report(spec, results)
+        i = owner[result["run_dir"]]
+        results[i][result["trial"]] = result
+        _write_report(specs[i], results[i])
 
-    _write_report(spec, results)
     if todo:
         if backend == "local":
             run_local(todo, workers or os.cpu_count() or 1, record, progress)
         elif backend == "ray":
             from teamgail.experiment.sweep_ray import run_ray
 
-            run_ray(todo, workers, address, spec.root / "_ray", record, progress)
+            storage = specs[0].root / "_ray" if len(specs) == 1 else specs[0].root.parent / "_ray"
+            run_ray(todo, workers, address, storage, record, progress)
         else:
             raise TeamGailError(f"unknown backend {backend!r}; use local or ray.")
-    return _write_report(spec, results)
+    return [_write_report(spec, r) for spec, r in zip(specs, results)]
 
 
 def _is_done(trial: Trial) -> bool:
@@ -264,7 +289,7 @@ def with_compile(spec: SweepSpec) -> SweepSpec:
 
 
 def sweep_command(
-    path: Path,
+    paths: Sequence[Path],
     backend: Literal["local", "ray"],
     workers: int | None,
     address: str | None,
@@ -276,20 +301,27 @@ def sweep_command(
     only: Sequence[str] = (),
     compile: bool = False,
 ) -> str:
-    """``teamgail sweep``: load the spec, list it (dry run) or run it; the text to print."""
-    spec = load_spec(path, results=results, iterations_override=iterations_override)
+    """``teamgail sweep``: load the specs, list them (dry run) or run them in one pool; the text to print."""
+    if not paths:
+        raise TeamGailError("give at least one experiment spec, e.g. teamgail sweep experiments/fig2.toml.")
+    specs = [load_spec(p, results=results, iterations_override=iterations_override) for p in paths]
     if compile:
-        spec = with_compile(spec)
+        specs = [with_compile(spec) for spec in specs]
     if dry_run:
-        chosen = select(spec, tuple(only))
-        rows = [_dry_row(t) for t in spec.trials if t.label in chosen]
-        return "\n".join([*rows, f"{len(rows)} of {len(spec.trials)} trials of {spec.name}"])
+        lines = []
+        for spec, chosen in zip(specs, select_each(specs, tuple(only))):
+            rows = [_dry_row(t) for t in spec.trials if t.label in chosen]
+            lines += [*rows, f"{len(rows)} of {len(spec.trials)} trials of {spec.name}"]
+        return "\n".join(lines)
     if address is not None and backend != "ray":
         raise TeamGailError("--address is for the ray backend; add --backend ray.")
-    report = run_sweep(spec, backend, workers, address, max_trials, progress, only)
-    failed = [
-        f"failed: {r['trial']}: {r['error']} (see {r['run_dir']}/error.txt)"
-        for r in report["results"]
-        if r["status"] == "failed"
-    ]
-    return "\n".join([f"{spec.name}: {report['counts']} -> {spec.root / 'sweep.json'}", *failed])
+    reports = run_sweeps(specs, backend, workers, address, max_trials, progress, only)
+    lines = []
+    for spec, report in zip(specs, reports):
+        lines.append(f"{spec.name}: {report['counts']} -> {spec.root / 'sweep.json'}")
+        lines += [
+            f"failed: {r['trial']}: {r['error']} (see {r['run_dir']}/error.txt)"
+            for r in report["results"]
+            if r["status"] == "failed"
+        ]
+    return "\n".join(lines)
