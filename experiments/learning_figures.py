@@ -28,6 +28,7 @@ SWEEP_FIGURES: dict[str, tuple[list[str], list[str], list[str]]] = {
     # Figs. 4-6: their default arms stand on fig2's / fig3's runs of the same config (spec `reuse`).
     "fig4": (["fig4"], [], []),
     "fig5": (["fig5"], [], []),
+    "fig5-disc-lr-1e-3": (["disc-lr"], ["fc-5x5"], ["disc-lr-1e-3", "no-reconstruction-1e-3"]),  # where fc-5x5 learns
     "fig6": (["fig6"], [], []),
     "absorbing": (["absorbing"], [], []),  # beyond the thesis: the termination bias removed (DAC)
     "pretrain-lr": (["pretrain-lr"], [], []),  # beyond the thesis: BC pretraining, online lr 1e-3 vs 1e-4
