@@ -1,11 +1,17 @@
-"""Checks on command-line values, made before any long work starts so a mistake costs nothing."""
+"""Checks on command-line values, made before any long work starts so a mistake costs nothing; one-line parse errors."""
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from teamgail.errors import TeamGailError
+
+if TYPE_CHECKING:
+    from teamgail.experiment.config import TrainConfig
 
 SEED_LIMIT = 2**32
 
@@ -47,3 +53,53 @@ def run_dir_path(run_dir: Path) -> None:
     """A run directory path that is not an existing file."""
     if run_dir.exists() and not run_dir.is_dir():
         raise TeamGailError(f"run directory {run_dir} is a file, not a directory.")
+
+
+def saved_config_only(cfg: TrainConfig, flag: str) -> None:
+    """``train --resume/--config`` run a saved config: any run option given beside it would be lost, so refuse it."""
+    from teamgail.experiment.config import TrainConfig, to_dict
+
+    def flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for k, v in d.items():
+            out.update(flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
+        return out
+
+    given, default = flat(to_dict(dataclasses.replace(cfg, compile=False))), flat(to_dict(TrainConfig()))
+    changed = [k for k, v in given.items() if v != default[k]]
+    if changed:
+        option = "--" + changed[0].replace("_", "-")
+        raise TeamGailError(f"{flag} runs the saved config, so {option} would be ignored; drop it (--compile applies).")
+
+
+def _parse_error_hook(event: object) -> None:
+    """tyro parse-error hook: raise the problem as one TeamGailError sentence instead of tyro's multi-line box."""
+    from tyro import _errors as e
+
+    def name(arg: object) -> str:
+        return arg.display_name() if arg is not None else "an argument"  # type: ignore[attr-defined]
+
+    if isinstance(event, e.InvalidChoice):
+        msg = f"invalid value {event.value!r} for {name(event.argument)}; expected one of {', '.join(event.choices)}"
+    elif isinstance(event, e.InstantiationFailure):
+        msg = f"invalid value for {name(event.argument)}: {' '.join(str(event.message).split()).rstrip('.')}"
+    elif isinstance(event, e.UnrecognizedArgs):
+        msg = f"unrecognized option(s) {' '.join(event.tokens)}"
+    elif isinstance(event, e.MissingArgs):
+        msg = f"missing required argument(s) {', '.join(a.arg.display_name() for a in event.missing_arguments)}"
+    elif isinstance(event, e.MissingSubcommand):
+        msg = f"expected a command, one of {', '.join(event.subcommand_spec.parser_from_name)}"
+    elif isinstance(event, e.BadValue):
+        msg = f"wrong number of values for {name(event.argument)}"
+    else:  # tyro may add event types: still one line
+        msg = f"invalid command line ({type(event).__name__})"
+    raise TeamGailError(f"{msg}; see `{getattr(event, 'prog', 'teamgail')} --help`.")
+
+
+def one_line_parse_errors() -> contextlib.AbstractContextManager[None]:
+    """Route tyro's parse errors through ``_parse_error_hook`` (a private tyro ≥ 1.0 hook; a no-op before)."""
+    try:
+        from tyro._errors import on_parse_error
+    except ImportError:
+        return contextlib.nullcontext()
+    return on_parse_error(_parse_error_hook)

@@ -6,7 +6,6 @@ stderr with exit status 2 — never a traceback.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import sys
@@ -16,6 +15,7 @@ from typing import Annotated, Literal
 import tyro
 
 from teamgail.arguments import check_seed as _check_seed
+from teamgail.arguments import one_line_parse_errors, saved_config_only
 from teamgail.arguments import positive as _positive
 from teamgail.arguments import run_dir_path as _run_dir
 from teamgail.arguments import writable as _writable
@@ -192,16 +192,18 @@ def train(
     Args:
         cfg: The run's configuration.
         out: Run directory (default runs/ENV-METHOD-seedSEED).
-        resume: Continue the killed run in this directory from its last checkpoint (other options ignored).
-        config: Start a fresh run from a saved config.json (other options ignored).
+        resume: Continue the killed run in this directory from its last checkpoint (with --compile at most).
+        config: Start a fresh run from a saved config.json (with --out and --compile at most).
         progress: Show a progress bar.
     """
     from teamgail.experiment import run
 
+    if resume is not None or config is not None:
+        saved_config_only(cfg, "--resume" if resume is not None else "--config")
     if resume is not None:
-        summary = run.resume(resume, progress=progress)
+        summary = run.resume(resume, progress=progress, compile=True if cfg.compile else None)
     elif config is not None:
-        summary = run.run_config(config, run_dir=out, progress=progress)
+        summary = run.run_config(config, run_dir=out, progress=progress, compile=cfg.compile)
     else:
         summary = run.train(cfg, run_dir=out, progress=progress)
     print(json.dumps(summary, indent=2))
@@ -346,43 +348,10 @@ COMMANDS = {
 }
 
 
-def _parse_error_hook(event: object) -> None:
-    """tyro parse-error hook: raise the problem as one TeamGailError sentence instead of tyro's multi-line box."""
-    from tyro import _errors as e
-
-    def name(arg: object) -> str:
-        return arg.display_name() if arg is not None else "an argument"  # type: ignore[attr-defined]
-
-    if isinstance(event, e.InvalidChoice):
-        msg = f"invalid value {event.value!r} for {name(event.argument)}; expected one of {', '.join(event.choices)}"
-    elif isinstance(event, e.InstantiationFailure):
-        msg = f"invalid value for {name(event.argument)}: {' '.join(str(event.message).split()).rstrip('.')}"
-    elif isinstance(event, e.UnrecognizedArgs):
-        msg = f"unrecognized option(s) {' '.join(event.tokens)}"
-    elif isinstance(event, e.MissingArgs):
-        msg = f"missing required argument(s) {', '.join(a.arg.display_name() for a in event.missing_arguments)}"
-    elif isinstance(event, e.MissingSubcommand):
-        msg = f"expected a command, one of {', '.join(event.subcommand_spec.parser_from_name)}"
-    elif isinstance(event, e.BadValue):
-        msg = f"wrong number of values for {name(event.argument)}"
-    else:  # tyro may add event types: still one line
-        msg = f"invalid command line ({type(event).__name__})"
-    raise TeamGailError(f"{msg}; see `{getattr(event, 'prog', 'teamgail')} --help`.")
-
-
-def _one_line_parse_errors() -> contextlib.AbstractContextManager[None]:
-    """Route tyro's parse errors through ``_parse_error_hook`` (a private tyro ≥ 1.0 hook; a no-op before)."""
-    try:
-        from tyro._errors import on_parse_error
-    except ImportError:
-        return contextlib.nullcontext()
-    return on_parse_error(_parse_error_hook)
-
-
 def main(argv: list[str] | None = None) -> None:
     """Entry point of the console script; exits 2 with one line on any user error."""
     try:
-        with _one_line_parse_errors():
+        with one_line_parse_errors():
             tyro.extras.subcommand_cli_from_dict(COMMANDS, prog="teamgail", args=argv, description=__doc__)
     except TeamGailError as err:
         message = " ".join(str(err).split())  # one line, even when it quotes a multi-line library message

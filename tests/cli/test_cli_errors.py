@@ -59,3 +59,30 @@ def test_help_documents_every_command() -> None:
     assert proc.returncode == 0
     for cmd in ("envs", "expert", "demos", "inspect", "gif", "quickstart"):
         assert cmd in proc.stdout
+
+
+def test_resume_and_config_take_compile_and_refuse_options_they_would_ignore(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from teamgail.cli import main
+    from teamgail.experiment import run
+
+    calls: list[tuple[str, bool | None]] = []
+    monkeypatch.setattr(run, "resume", lambda d, progress, compile: calls.append(("resume", compile)) or {})
+    monkeypatch.setattr(
+        run, "run_config", lambda p, run_dir, progress, compile: calls.append(("config", compile)) or {}
+    )
+    main(["train", "--resume", str(tmp_path), "--compile"])
+    main(["train", "--resume", str(tmp_path)])  # None: the saved config's own switch
+    main(["train", "--config", str(tmp_path / "c.json"), "--compile", "--out", str(tmp_path / "o")])
+    assert calls == [("resume", True), ("resume", None), ("config", True)]
+    for argv, option in (
+        (["--resume", str(tmp_path), "--ppo.lr", "0.01"], "--ppo.lr"),
+        (["--config", "c.json", "--imitation.disc-lr", "0.1"], "--imitation.disc-lr"),
+        (["--resume", str(tmp_path), "--iterations", "3"], "--iterations"),
+    ):
+        with pytest.raises(SystemExit):
+            main(["train", *argv])
+        err = capsys.readouterr().err
+        assert err.startswith("teamgail: error:") and option in err and "ignored" in err, err
+    assert len(calls) == 3  # nothing ran

@@ -13,7 +13,6 @@ from teamgail.discriminators import (
     discriminator_loss,
     make_discriminator,
     steps_per_rollout,
-    transition_sampler,
 )
 from teamgail.errors import TeamGailError
 from teamgail.spaces import TeamSpec
@@ -86,18 +85,6 @@ def test_one_step_changes_only_the_discriminator(hetero: TeamSpec) -> None:
     trainer = DiscriminatorTrainer(disc, lr=1e-2, generator=gen)
     trainer.step(_pool(hetero, 32, -0.5, gen), _pool(hetero, 32, 0.5, gen))
     assert all(not torch.equal(b, p) for b, p in zip(before, disc.parameters()))
-
-
-def test_sampler_visits_every_transition_once_per_pass() -> None:
-    obs = {"a": torch.arange(40, dtype=torch.float32).reshape(4, 10, 1, 1)}  # lead dims [T=4, E=10]
-    actions = torch.arange(40).reshape(4, 10, 1)
-    sample = transition_sampler(obs, actions, torch.Generator().manual_seed(0))
-    seen = torch.cat([sample(8).actions.flatten() for _ in range(5)])
-    assert sorted(seen.tolist()) == list(range(40))
-    batch = sample(13)  # crosses into a fresh permutation
-    assert batch.obs["a"].shape == (13, 1, 1) and torch.equal(batch.obs["a"].flatten().long(), batch.actions.flatten())
-    again = transition_sampler(obs, actions, torch.Generator().manual_seed(0))
-    assert torch.equal(again(8).actions, transition_sampler(obs, actions, torch.Generator().manual_seed(0))(8).actions)
 
 
 def test_steps_per_rollout() -> None:

@@ -98,6 +98,9 @@ def test_presets_follow_difficulty() -> None:
         32,
         200,
     )
+    # An explicit B is kept, even the easy preset's 8 on a medium env (it used to read as "unset").
+    assert resolve(TrainConfig(env="fc-10x10", ppo=PPOConfig(segments_per_minibatch=8))).ppo.segments_per_minibatch == 8
+    assert resolve(TrainConfig(env="pp-5x5", ppo=PPOConfig(segments_per_minibatch=32))).ppo.segments_per_minibatch == 32
 
 
 def test_discrete_channel_run_and_replay(tmp_path: Path) -> None:

@@ -33,8 +33,8 @@ class PPOConfig:
     """Transitions per iteration over all copies (T = rollout_steps // E steps per copy)."""
     segment_length: int = 8
     """L, whole-team steps per truncated-BPTT segment."""
-    segments_per_minibatch: int = 8
-    """B, segments per minibatch (8 easy, 32 medium/hard)."""
+    segments_per_minibatch: int | None = None
+    """B, segments per minibatch (8 easy, 32 medium/hard; None: the preset's, 8 outside a TrainConfig)."""
     epochs: int = 3
     """Passes over the rollout per iteration."""
     clip: float = 0.2
@@ -60,10 +60,15 @@ class PPOConfig:
     # Beyond the thesis (which has no such stop): the late collapses of docs/results.md follow single
     # iterations with a mean KL of 0.25-0.35, against about 0.03 averaged over a run.
 
+    @property
+    def batch_segments(self) -> int:
+        """B as the update uses it (None is the easy preset's 8)."""
+        return self.segments_per_minibatch or 8
+
     def __post_init__(self) -> None:
         positive = ("rollout_steps", "segment_length", "segments_per_minibatch", "epochs", "lr", "max_grad_norm")
         for name in positive:
-            if getattr(self, name) <= 0:
+            if getattr(self, name) is not None and getattr(self, name) <= 0:
                 raise TeamGailError(f"PPOConfig.{name} must be positive, got {getattr(self, name)}.")
         if not (0.0 <= self.gamma <= 1.0 and 0.0 <= self.gae_lambda <= 1.0 and 0.0 < self.clip < 1.0):
             raise TeamGailError("PPOConfig needs gamma and gae_lambda in [0, 1] and clip in (0, 1).")
@@ -186,8 +191,8 @@ def ppo_update(
         adv, ret = compute_advantages(critic, buf, rewards, cfg)  # current critic at every epoch (DESIGN)
         adv, ret = to_segments(adv, seg), to_segments(ret, seg)
         perm = torch.randperm(n_seg, generator=generator)
-        for i in range(0, n_seg, cfg.segments_per_minibatch):
-            idx = perm[i : i + cfg.segments_per_minibatch]
+        for i in range(0, n_seg, cfg.batch_segments):
+            idx = perm[i : i + cfg.batch_segments]
             mb = Minibatch(
                 obs={k: v[:, idx] for k, v in obs.items()},
                 actions=actions[:, idx],

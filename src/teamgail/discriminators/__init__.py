@@ -17,7 +17,6 @@ from teamgail.discriminators.base import (
     Transitions,
     discriminator_loss,
     steps_per_rollout,
-    transition_sampler,
 )
 from teamgail.discriminators.central import CentralDiscriminator, central_features
 from teamgail.discriminators.local import LocalDiscriminator
@@ -67,5 +66,4 @@ __all__ = [
     "mixed_features",
     "mixed_index",
     "steps_per_rollout",
-    "transition_sampler",
 ]

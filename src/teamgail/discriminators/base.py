@@ -19,6 +19,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from teamgail.data.samplers import TransitionSampler
 from teamgail.errors import TeamGailError
 from teamgail.spaces import TeamSpec
 
@@ -78,35 +79,6 @@ def discriminator_loss(logits_expert: Tensor, logits_policy: Tensor) -> Tensor:
     return expert + policy
 
 
-def transition_sampler(obs: dict[str, Tensor], actions: Tensor, generator: torch.Generator) -> Sampler:
-    """A sampler over a pool of transitions: obs {class: [..., N_c, O_c]}, actions long [..., N] (any lead dims).
-
-    It walks a random permutation of the pool and draws a fresh one when exhausted, so
-    ``pool_size // batch`` draws visit every transition once (DESIGN step 3 over a rollout).
-    """
-    n_agents = actions.shape[-1]
-    flat_actions = actions.reshape(-1, n_agents)
-    flat_obs = {k: v.reshape(-1, *v.shape[-2:]) for k, v in obs.items()}
-    size = flat_actions.shape[0]
-    if size == 0:
-        raise TeamGailError("transition_sampler got an empty pool of transitions; collect some first.")
-    state = {"perm": torch.randperm(size, generator=generator), "pos": 0}
-
-    def sample(batch: int) -> Transitions:
-        parts, need = [], batch
-        while need > 0:
-            if state["pos"] >= size:
-                state["perm"], state["pos"] = torch.randperm(size, generator=generator), 0
-            take = state["perm"][state["pos"] : state["pos"] + need]
-            state["pos"] += take.numel()
-            parts.append(take)
-            need -= take.numel()
-        idx = torch.cat(parts)
-        return Transitions({k: v[idx] for k, v in flat_obs.items()}, flat_actions[idx])
-
-    return sample
-
-
 def steps_per_rollout(rollout_steps: int, batch: int = 128) -> int:
     """Discriminator steps per iteration, ``rollout_steps // batch`` (at least 1; DESIGN step 3)."""
     return max(1, rollout_steps // batch)
@@ -130,8 +102,8 @@ class DiscriminatorTrainer:
         self.optimizer = torch.optim.Adam(params, lr=lr) if disc.trainable and params else None
 
     def sampler(self, obs: dict[str, Tensor], actions: Tensor) -> Sampler:
-        """``transition_sampler`` over the given pool, driven by this trainer's generator."""
-        return transition_sampler(obs, actions, self.generator)
+        """A ``TransitionSampler`` (data.samplers) over the given pool, driven by this trainer's generator."""
+        return TransitionSampler(obs, actions, self.generator)
 
     def step(
         self, policy_batch: tuple[dict[str, Tensor], Tensor], expert_batch: tuple[dict[str, Tensor], Tensor]

@@ -136,7 +136,7 @@ class TrainConfig:
     checkpoint_every: int = 10
     """Write a checkpoint every K iterations (and after the last)."""
     device: Literal["cpu", "cuda"] = "cpu"
-    """Torch device for the networks (environments always run on the CPU)."""
+    """Torch device: cpu only for now (cuda is refused at once: rollouts and PPO keep their tensors on the CPU)."""
     torch_threads: int = 1
     """torch intra-op threads (1 is fastest for these small models and lets runs share cores)."""
     compile: bool = False
@@ -145,7 +145,7 @@ class TrainConfig:
     model: ModelConfig = field(default_factory=ModelConfig)
     """Policy and critic."""
     ppo: PPOConfig = field(default_factory=PPOConfig)
-    """Recurrent PPO hyperparameters (segments_per_minibatch is replaced by the preset's unless changed)."""
+    """Recurrent PPO hyperparameters (segments_per_minibatch unset: the preset's)."""
     imitation: ImitationConfig = field(default_factory=ImitationConfig)
     """Discriminator, reward and auxiliary losses of ours / nocomm-lfd / control (ignored by rl)."""
     demos: str | None = None
@@ -190,10 +190,8 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
         comm=cfg.model.comm or ("none" if cfg.method in ("nocomm-lfd", "comm-lfd") else p.comm),
         critic_hidden=cfg.model.critic_hidden or cfg.model.hidden or p.hidden,
     )
-    default_b = PPOConfig().segments_per_minibatch
-    ppo = cfg.ppo
-    if ppo.segments_per_minibatch == default_b and p.segments_per_minibatch != default_b:
-        ppo = dataclasses.replace(ppo, segments_per_minibatch=p.segments_per_minibatch)
+    b = cfg.ppo.segments_per_minibatch or p.segments_per_minibatch  # None: the preset's (an explicit 8 stays 8)
+    ppo = dataclasses.replace(cfg.ppo, segments_per_minibatch=b)
     imitation = _resolve_imitation(cfg, p, ppo.segments_per_minibatch)
     out = dataclasses.replace(
         cfg,

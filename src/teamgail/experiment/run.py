@@ -379,6 +379,7 @@ class MetricsFile:
             os.fsync(f.fileno())
 
 
-def run_config(path: Path, run_dir: Path | None = None, progress: bool = False) -> dict[str, Any]:
-    """Re-run a saved config.json as a fresh run."""
-    return train(load_config(path), run_dir=run_dir, progress=progress)
+def run_config(path: Path, run_dir: Path | None = None, progress: bool = False, compile: bool = False) -> dict:
+    """Re-run a saved config.json as a fresh run (``compile`` switches torch.compile on: how it runs, not what)."""
+    cfg = load_config(path)
+    return train(dataclasses.replace(cfg, compile=True) if compile else cfg, run_dir=run_dir, progress=progress)
