@@ -24,7 +24,7 @@ SWEEP_FIGURES: dict[str, tuple[list[str], list[str], list[str]]] = {
     "fig2": (["fig2"], [], []),
     "disc-lr-and-control": (["fig2", "disc-lr", "control"], [], ["ours", "disc-lr-1e-3", "control"]),
     "fig3": (["fig3"], [], []),
-    "policy-lr": (["disc-lr", "policy-lr"], ["pp-5x5", "pcp-5x5", "fc-5x5"], []),
+    "policy-lr": (["disc-lr", "policy-lr"], ["pp-5x5", "pcp-5x5", "fc-5x5"], ["disc-lr-1e-3", "lr-3e-4"]),
     # Figs. 4-6: their default arms stand on fig2's / fig3's runs of the same config (spec `reuse`).
     "fig4": (["fig4"], [], []),
     "fig5": (["fig5"], [], []),
