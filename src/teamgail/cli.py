@@ -198,6 +198,8 @@ def train(
     """
     from teamgail.experiment import run
 
+    if resume is not None and (config is not None or out is not None):
+        raise TeamGailError("--resume continues the run in its own directory as saved; drop --config and --out.")
     if resume is not None or config is not None:
         saved_config_only(cfg, "--resume" if resume is not None else "--config")
     if resume is not None:

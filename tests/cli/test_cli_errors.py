@@ -80,9 +80,11 @@ def test_resume_and_config_take_compile_and_refuse_options_they_would_ignore(
         (["--resume", str(tmp_path), "--ppo.lr", "0.01"], "--ppo.lr"),
         (["--config", "c.json", "--imitation.disc-lr", "0.1"], "--imitation.disc-lr"),
         (["--resume", str(tmp_path), "--iterations", "3"], "--iterations"),
+        (["--resume", str(tmp_path), "--out", str(tmp_path / "o")], "--out"),
+        (["--resume", str(tmp_path), "--config", "c.json"], "--config"),
     ):
         with pytest.raises(SystemExit):
             main(["train", *argv])
         err = capsys.readouterr().err
-        assert err.startswith("teamgail: error:") and option in err and "ignored" in err, err
+        assert err.startswith("teamgail: error:") and option in err and ("ignored" in err or "drop" in err), err
     assert len(calls) == 3  # nothing ran
