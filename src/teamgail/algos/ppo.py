@@ -182,7 +182,7 @@ def ppo_update(
     obs = {k: to_segments(v, seg) for k, v in buf.obs.items()}
     actions, old_logp, starts = (to_segments(x, seg) for x in (buf.actions, buf.logp, buf.starts))
     h0 = buf.h_seg.reshape(-1, *buf.h_seg.shape[2:])  # [S, N, H], same s = k·E + e order
-    n_seg = h0.shape[0]
+    n_seg, b = h0.shape[0], cfg.batch_segments
     totals: dict[str, Tensor] = {}
     updates, stopped = 0, False
     for _ in range(cfg.epochs):
@@ -191,8 +191,8 @@ def ppo_update(
         adv, ret = compute_advantages(critic, buf, rewards, cfg)  # current critic at every epoch (DESIGN)
         adv, ret = to_segments(adv, seg), to_segments(ret, seg)
         perm = torch.randperm(n_seg, generator=generator)
-        for i in range(0, n_seg, cfg.batch_segments):
-            idx = perm[i : i + cfg.batch_segments]
+        for i in range(0, n_seg, b):
+            idx = perm[i : i + b]
             mb = Minibatch(
                 obs={k: v[:, idx] for k, v in obs.items()},
                 actions=actions[:, idx],
