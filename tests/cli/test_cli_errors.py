@@ -88,3 +88,17 @@ def test_resume_and_config_take_compile_and_refuse_options_they_would_ignore(
         err = capsys.readouterr().err
         assert err.startswith("teamgail: error:") and option in err and ("ignored" in err or "drop" in err), err
     assert len(calls) == 3  # nothing ran
+
+
+def test_python_dash_m_teamgail_is_the_cli() -> None:
+    """`python -m teamgail` (no script on PATH, e.g. in a notebook kernel) parses as `teamgail` does."""
+    proc = subprocess.run(
+        [sys.executable, "-m", "teamgail", "sweep", "--help"], capture_output=True, text=True, timeout=120
+    )
+    assert proc.returncode == 0 and "--only" in proc.stdout, proc.stderr
+    assert_one_line_error(
+        subprocess.run(
+            [sys.executable, "-m", "teamgail", "expert", "pp-7x7"], capture_output=True, text=True, timeout=120
+        ),
+        "unknown env id",
+    )

@@ -68,6 +68,17 @@ def test_methods_resolve_to_the_thesis_settings() -> None:
 
 
 @pytest.mark.parametrize(
+    ("method", "channel"),
+    [("rl", "discrete"), ("comm-lfd", "discrete"), ("ours", "differentiable"), ("nocomm-lfd", "differentiable")],
+)
+def test_comm_channel_defaults_to_the_methods(method: str, channel: str) -> None:
+    """The baselines talk through the env's comm action unless told otherwise (thesis §5.2, DESIGN.md)."""
+    assert resolve(TrainConfig(method=method)).comm_channel == channel  # type: ignore[arg-type]
+    if method == "rl":  # rl may still take the differentiable channel
+        assert resolve(TrainConfig(method="rl", comm_channel="differentiable")).comm_channel == "differentiable"
+
+
+@pytest.mark.parametrize(
     ("cfg", "needle"),
     [
         (TrainConfig(method="ours", model=dataclasses.replace(TrainConfig().model, comm="none")), "nocomm-lfd"),
@@ -77,6 +88,7 @@ def test_methods_resolve_to_the_thesis_settings() -> None:
         (TrainConfig(method="ours", imitation=ImitationConfig(disc_lr=0.0)), "disc_lr"),
         (TrainConfig(method="ours", imitation=ImitationConfig(bc_weight=-1.0)), "bc_weight"),
         (TrainConfig(method="ours", comm_channel="discrete"), "only available with method 'rl'"),
+        (TrainConfig(method="comm-lfd", comm_channel="differentiable"), "only through the discrete comm action"),
         (TrainConfig(method="rl", imitation=ImitationConfig(absorbing=True)), "method 'rl' uses the env's reward"),
         (
             TrainConfig(method="ours", ppo=PPOConfig(gamma=1.0), imitation=ImitationConfig(absorbing=True)),

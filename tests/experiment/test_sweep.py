@@ -105,6 +105,7 @@ def test_bad_specs_fail_with_one_clear_error(tmp_path: Path, body: str, needle: 
         ("table2", 9),
         ("grid", 864),
         ("disc_lr", 18),
+        ("disc_lr_10x10", 6),
         ("control", 9),
         ("policy_lr", 9),
         ("reward", 9),

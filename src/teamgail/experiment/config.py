@@ -116,9 +116,10 @@ class TrainConfig:
     discriminator + reconstruction (+ online BC medium/hard); nocomm-lfd = MA-GAIL without communication, local
     discriminator; comm-lfd = MA-GAIL through the Discrete(26) comm action with K-means messages added to the
     demos, local discriminator (thesis §5.2); control = ours with an untrained discriminator and no demos."""
-    comm_channel: Literal["differentiable", "discrete"] = "differentiable"
-    """rl: learn communication through the differentiable channel, or through a Discrete(26) comm action
-    (comm-lfd always uses the discrete one)."""
+    comm_channel: Literal["differentiable", "discrete"] | None = None
+    """How the team talks. None: the method's — discrete (a Discrete(26) comm action in the env) for rl and comm-lfd,
+    as RL "learns to communicate through the environment" (thesis §5.2); differentiable for the others. rl may
+    take the differentiable channel instead; comm-lfd has only the discrete one."""
     preset: Preset = "auto"
     """Thesis hyperparameters per difficulty; auto picks the env's (easy 5×5, medium 10×10, hard 20×20)."""
     iterations: int | None = None
@@ -182,8 +183,10 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
         if value is not None and value < 1:  # checked here: the preset fill-in below (`x or preset`) would hide a 0
             raise TeamGailError(f"{where} must be a positive integer, got {value}.")
     p = PRESETS[cfg.difficulty]
-    if cfg.method == "comm-lfd":  # the baseline talks through the env's comm action only (thesis §5.2)
-        cfg = dataclasses.replace(cfg, comm_channel="discrete")
+    if cfg.comm_channel is None:  # the baselines talk through the env's comm action (thesis §5.2, DESIGN)
+        cfg = dataclasses.replace(
+            cfg, comm_channel="discrete" if cfg.method in ("rl", "comm-lfd") else "differentiable"
+        )
     model = dataclasses.replace(
         cfg.model,
         hidden=cfg.model.hidden or p.hidden,
@@ -255,7 +258,7 @@ def validate(cfg: TrainConfig) -> None:
     if cfg.comm_channel == "discrete" and cfg.method not in ("rl", "comm-lfd"):
         raise TeamGailError("comm_channel 'discrete' is only available with method 'rl' (comm-lfd always uses it).")
     if cfg.method == "comm-lfd" and cfg.comm_channel != "discrete":
-        raise TeamGailError("method 'comm-lfd' talks through the discrete comm action; drop comm_channel.")
+        raise TeamGailError("method 'comm-lfd' talks only through the discrete comm action; drop comm_channel.")
     if cfg.method == "rl" and cfg.imitation.absorbing:
         raise TeamGailError("imitation.absorbing shapes a discriminator's reward; method 'rl' uses the env's reward.")
     if cfg.imitation.absorbing and not cfg.ppo.gamma < 1:
