@@ -138,7 +138,7 @@ def gif(
         fps: Frames per second.
         force: Overwrite an existing output file.
     """
-    from teamgail.experiment.showcase import expert_gif
+    from teamgail.showcase import expert_gif
 
     _positive(fps=fps)
     _check_seed(seed)
@@ -169,7 +169,7 @@ def quickstart(out: Path = Path("runs/quickstart"), iterations: int = 150, episo
         episodes: Episodes for each final evaluation.
         seed: Seed of everything.
     """
-    from teamgail.experiment.showcase import run_quickstart
+    from teamgail.showcase import run_quickstart
 
     _positive(iterations=iterations, episodes=episodes)
     _check_seed(seed)

@@ -22,7 +22,8 @@ LAYERS = {
     "discriminators": 2,
     "algos": 3,
     "experiment": 4,
-    "analysis": 4,
+    "analysis": 5,  # DESIGN: experiment ← cli, analysis (analysis reads run files and shared-data paths)
+    "showcase": 5,  # the quickstart runs experiments and draws their curves
     "cli": 5,
 }
 

@@ -79,8 +79,8 @@ def tripwire(monkeypatch: pytest.MonkeyPatch) -> None:
     def reached(*args: Any, **kwargs: Any) -> None:
         raise AssertionError("the bad input reached the long-running work")
 
-    import teamgail.experiment.showcase as showcase
     import teamgail.experts.evaluate as expert_eval
+    import teamgail.showcase as showcase
 
     def expert_reached(env_id: str, *args: Any, **kwargs: Any) -> None:
         check_env_id(env_id)  # the real one checks the id first, in no time

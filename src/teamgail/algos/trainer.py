@@ -63,10 +63,7 @@ def make_learner(
     extra_modules: Sequence[nn.Module] = (),
     compile: bool = False,
 ) -> Learner:
-    """Wire one Adam over policy + critic + ``extra_modules`` (e.g. the reverse model), seed the env and sampler.
-
-    ``compile`` uses ``torch.compile``d ``ppo_loss`` (algos/compile.py).
-    """
+    """One Adam over policy + critic + ``extra_modules``; seeded env and sampler; ``compile``: compiled ppo_loss."""
     rollout_length(cfg.rollout_steps, env.num_envs, cfg.segment_length)  # fail early on a bad shape
     # Unique parameters in a fixed order (a module shared by two roles is optimised once).
     params = list({id(p): p for m in (policy, critic, *extra_modules) for p in m.parameters()}.values())

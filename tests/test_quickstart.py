@@ -7,7 +7,7 @@ from pathlib import Path
 
 import imageio.v3 as iio
 
-from teamgail.experiment.showcase import QUICKSTART_ENV, run_quickstart
+from teamgail.showcase import QUICKSTART_ENV, run_quickstart
 
 
 def test_quickstart_writes_the_report_its_figures_and_resumes(tmp_path: Path) -> None:
