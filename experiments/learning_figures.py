@@ -30,6 +30,8 @@ SWEEP_FIGURES: dict[str, tuple[list[str], list[str], list[str]]] = {
     "fig5": (["fig5"], [], []),
     "fig5-disc-lr-1e-3": (["disc-lr"], ["fc-5x5"], ["disc-lr-1e-3", "no-reconstruction-1e-3"]),  # where fc-5x5 learns
     "fig6": (["fig6"], [], []),
+    # fig4's `mixed` is the 1e-5 arm of the same config (no BC, 200 iterations)
+    "disc-lr-10x10": (["disc-lr-10x10", "fig4"], ["pcp-10x10", "fc-10x10"], ["disc-lr-1e-3", "mixed"]),
     "absorbing": (["absorbing"], [], []),  # beyond the thesis: the termination bias removed (DAC)
     "pretrain-lr": (["pretrain-lr"], [], []),  # beyond the thesis: BC pretraining, online lr 1e-3 vs 1e-4
     "kl-stop": (["kl-stop"], [], []),  # beyond the thesis: pcp-10x10 discriminators with a PPO KL early stop
