@@ -75,7 +75,10 @@ def main() -> None:
     from teamgail.experiment.config import TrainConfig, resolve
 
     env_id = "pp-5x5" if args.preset == "easy" else "pcp-10x10"
-    cfg = resolve(TrainConfig(env=env_id, method=args.method, seed=0, compile=args.compile))
+    # rl with the differentiable channel, as docs/performance.md measured it (rl's default is the env's comm action)
+    cfg = resolve(
+        TrainConfig(env=env_id, method=args.method, comm_channel="differentiable", seed=0, compile=args.compile)
+    )
     demos = collect_demonstrations(env_id, cfg.imitation.demo_steps, 0) if args.method == "ours" else None
     learner, imitation = build_run(cfg, demos)
     hooks = imitation.hooks() if imitation is not None else {}

@@ -5,7 +5,7 @@ results/METHOD-ENV/seedS (metrics.csv, config.json and summary.json are committe
 TensorBoard events are not). Prints the final evaluation per seed and their mean.
 
     # issue 3: rl with the differentiable channel on pp-5x5, 2M env steps (target <= 12 steps/episode)
-    .venv/bin/python experiments/train_seeds.py --method rl --env pp-5x5
+    .venv/bin/python experiments/train_seeds.py --method rl --comm-channel differentiable --env pp-5x5
     # issue 4: the thesis method without BC at 2M env steps (targets: pp 10.3, pcp 11.6, fc 21.7)
     .venv/bin/python experiments/train_seeds.py --method ours --env pcp-5x5
 """
@@ -28,9 +28,13 @@ def main() -> None:
     parser.add_argument("--env-steps", type=int, default=2_000_000)
     parser.add_argument("--env", default="pp-5x5")
     parser.add_argument("--method", default="rl", choices=["rl", "ours", "comm-lfd", "nocomm-lfd", "control"])
+    parser.add_argument("--comm-channel", choices=["differentiable", "discrete"], help="default: the method's")
     parser.add_argument("--out", type=Path, default=Path("results"))
     args = parser.parse_args()
-    cfg = TrainConfig(env=args.env, method=args.method, iterations=math.ceil(args.env_steps / 4096), eval_every=10)
+    iterations = math.ceil(args.env_steps / 4096)
+    cfg = TrainConfig(
+        env=args.env, method=args.method, comm_channel=args.comm_channel, iterations=iterations, eval_every=10
+    )
     rows = []
     for seed in args.seeds:
         run_dir = args.out / f"{args.method}-{args.env}" / f"seed{seed}"
