@@ -15,10 +15,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 
 from teamgail.experiment.config import TrainConfig
 from teamgail.experiment.run import resume, train
+from teamgail.experiment.shared import same_config
 
 
 def main() -> None:
@@ -38,6 +40,9 @@ def main() -> None:
     rows = []
     for seed in args.seeds:
         run_dir = args.out / f"{args.method}-{args.env}" / f"seed{seed}"
+        if (run_dir / "config.json").exists() and not same_config(replace(cfg, seed=seed), run_dir / "config.json"):
+            # e.g. rl's channel: the dir name does not say it, so a saved run of the other one must not stand in
+            raise SystemExit(f"{run_dir} holds a run of another config; pass its options or choose another --out.")
         if (run_dir / "summary.json").exists():
             summary = json.loads((run_dir / "summary.json").read_text())
         elif (run_dir / "config.json").exists():
