@@ -76,7 +76,8 @@ def main() -> None:
         cache = data_dir(run) / "final-eval-1000.json"
         final = f"{json.loads(cache.read_text())['mean_steps']:.2f}" if cache.exists() else "—"
         msg = by_class(policy, acc["message"]) if discrete else "—"
-        print(f"| {run} | {cfg.comm_channel} | {by_class(policy, acc['env'])} | {msg} | {final} |")
+        channel = "discrete" if discrete else "none" if cfg.model.comm == "none" else f"differentiable {cfg.model.comm}"
+        print(f"| {run} | {channel} | {by_class(policy, acc['env'])} | {msg} | {final} |")
 
 
 if __name__ == "__main__":
