@@ -24,6 +24,7 @@ import torch
 from teamgail.data.dataset import Demonstrations
 from teamgail.data.samplers import segment_sampler
 from teamgail.envs.comm import VOCAB
+from teamgail.errors import TeamGailError
 from teamgail.experiment.build import run_demos
 from teamgail.experiment.replay import load_run_policy
 from teamgail.experiment.run import demonstrations
@@ -68,7 +69,11 @@ def main() -> None:
     print("| run | channel | env actions (argmax = demo) | messages | final policy, steps/episode |")
     print("|---|---|---|---|---|")
     for run in args.runs:
-        policy, cfg = load_run_policy(run)
+        try:
+            policy, cfg = load_run_policy(run)
+        except TeamGailError as err:  # e.g. trained on another machine: checkpoints are not committed
+            print(f"| {run} | — | not scored: {err} | | |")
+            continue
         policy.eval()
         discrete = cfg.comm_channel == "discrete"
         demos = run_demos(cfg, demonstrations(cfg, data_dir(run)))

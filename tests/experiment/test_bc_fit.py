@@ -77,3 +77,17 @@ def test_the_real_policy_scores_between_zero_and_one_per_agent(comm_run: Path, e
     for v in acc.values():
         assert v.shape == (3,) and bool(((v >= 0) & (v <= 1)).all())
     assert mod.by_class(policy, acc["env"]).startswith("predator ")
+
+
+def test_a_run_without_its_checkpoint_is_a_row_not_a_crash(
+    comm_run: Path, tmp_path: Path, experiment_script, monkeypatch, capsys
+) -> None:
+    mod = experiment_script("bc_fit")
+    elsewhere = tmp_path / "trained-elsewhere"
+    elsewhere.mkdir()
+    (elsewhere / "config.json").write_text((comm_run / "config.json").read_text())
+    monkeypatch.setattr("sys.argv", ["bc_fit.py", str(elsewhere), str(comm_run), "--batches", "1"])
+    mod.main()
+    rows = capsys.readouterr().out.splitlines()[2:]
+    assert len(rows) == 2 and "not scored" in rows[0] and "checkpoint.pt does not exist" in rows[0]
+    assert rows[1].startswith(f"| {comm_run} | discrete | predator ")
