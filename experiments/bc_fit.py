@@ -23,7 +23,7 @@ import torch
 
 from teamgail.data.dataset import Demonstrations
 from teamgail.data.samplers import segment_sampler
-from teamgail.envs.comm import VOCAB
+from teamgail.envs.comm import split_actions
 from teamgail.errors import TeamGailError
 from teamgail.experiment.build import run_demos
 from teamgail.experiment.replay import load_run_policy
@@ -47,9 +47,9 @@ def fit(
         out = policy.unroll(seg.obs, seg.h0, seg.starts)
         sampler.carry(out.h_last)
         pred, demo = out.logits.argmax(-1), seg.actions  # [L, B, N]
-        if discrete:  # product action a_env · V + symbol (envs.comm)
-            hits["message"].append((pred % VOCAB == demo % VOCAB).float().mean((0, 1)))
-            pred, demo = pred // VOCAB, demo // VOCAB
+        if discrete:  # product action a_env · V + symbol
+            (pred, pred_symbol), (demo, demo_symbol) = split_actions(pred), split_actions(demo)
+            hits["message"].append((pred_symbol == demo_symbol).float().mean((0, 1)))
         hits["env"].append((pred == demo).float().mean((0, 1)))
     return {k: torch.stack(v).mean(0) for k, v in hits.items()}
 
