@@ -1,11 +1,13 @@
 """What the first PPO iterations do to a BC-pretrained team (Fig. 6's `bc-pretrain` arm), variant by variant.
 
-.venv/bin/python experiments/pretrain_probe.py [--env pcp-10x10] [--iterations 2] [--out results/pretrain-probe.json]
+.venv/bin/python experiments/pretrain_probe.py [--env pcp-10x10] [--method ours] [--iterations 2]
+    [--out results/pretrain-probe.json]
 
-Pretrains the thesis method once (``--imitation.bc pretrain``: 10 offline BC epochs, thesis §4.4),
-evaluates it, then from that same state (restored from ``run_state``, so every variant starts from
-identical networks, optimiser moments, env copies and generators) runs ``--iterations`` online
-iterations under each variant and evaluates again:
+Pretrains the thesis method (or ``--method``: a baseline, to see what BC alone gives it) once
+(``--imitation.bc pretrain``: 10 offline BC epochs, thesis §4.4), evaluates it, then from that same
+state (restored from ``run_state``, so every variant starts from identical networks, optimiser
+moments, env copies and generators) runs ``--iterations`` online iterations under each variant and
+evaluates again:
 
 - ``frozen``: Adam lr 0 — rollouts, discriminator and normaliser run, no network moves (checks that
   nothing but the updates changes the policy);
@@ -29,7 +31,7 @@ import argparse
 import json
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, get_args
 
 import torch
 
@@ -38,7 +40,7 @@ from teamgail.algos.trainer import train_iteration
 from teamgail.atomic import write_text
 from teamgail.experiment.build import build_run
 from teamgail.experiment.checkpoint import run_state
-from teamgail.experiment.config import ImitationConfig, TrainConfig, resolve
+from teamgail.experiment.config import ImitationConfig, Method, TrainConfig, resolve
 from teamgail.experiment.run import demonstrations, evaluate, pretrain_lr, setup_run
 
 VARIANTS = ("frozen", "critic-only", "thesis", "lr-1e-4", "shared-adam", "fused-pretrain")
@@ -49,10 +51,10 @@ ONLINE_LR = {"frozen": 0.0, "lr-1e-4": 1e-4}
 LOGGED = ("mean_episode_length", "episodes", "approx_kl", "clip_frac", "entropy", "value_loss")
 
 
-def probe_config(env: str, eval_episodes: int, **overrides: Any) -> TrainConfig:
-    """The thesis method with bc pretrain on ``env`` (its preset), resolved."""
+def probe_config(env: str, eval_episodes: int, method: Method = "ours", **overrides: Any) -> TrainConfig:
+    """``method`` (the thesis method by default) with bc pretrain on ``env`` (its preset), resolved."""
     imitation = ImitationConfig(bc="pretrain", **overrides.pop("imitation", {}))
-    return resolve(TrainConfig(env=env, method="ours", eval_episodes=eval_episodes, imitation=imitation, **overrides))
+    return resolve(TrainConfig(env=env, method=method, eval_episodes=eval_episodes, imitation=imitation, **overrides))
 
 
 def _iterate(cfg: TrainConfig, learner: Any, imitation: Any, iterations: int) -> dict[str, Any]:
@@ -106,6 +108,7 @@ def probe(cfg: TrainConfig, run_dir: Path, variants: list[str], iterations: int)
     learner, imitation = setup_run(cfg, run_dir)
     result: dict[str, Any] = {
         "env": cfg.env,
+        "method": cfg.method,
         "ppo_lr": cfg.ppo.lr,
         "eval_episodes": cfg.eval_episodes,
         "pretrain_seconds": time.perf_counter() - t0,
@@ -129,6 +132,8 @@ def probe(cfg: TrainConfig, run_dir: Path, variants: list[str], iterations: int)
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--env", default="pcp-10x10")
+    methods = get_args(Method)
+    parser.add_argument("--method", default="ours", choices=methods, help="a baseline: what BC alone gives it")
     parser.add_argument("--iterations", type=int, default=2, help="online iterations per variant")
     parser.add_argument("--eval-episodes", type=int, default=100)
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS)
@@ -136,7 +141,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("results/pretrain-probe.json"))
     args = parser.parse_args()
     torch.set_num_threads(1)
-    result = probe(probe_config(args.env, args.eval_episodes), args.work, args.variants, args.iterations)
+    result = probe(probe_config(args.env, args.eval_episodes, args.method), args.work, args.variants, args.iterations)
     write_text(args.out, json.dumps(result, indent=2) + "\n")
 
 

@@ -29,3 +29,17 @@ def test_frozen_and_critic_only_leave_the_pretrained_policy_as_it_was(tmp_path: 
     for name in mod.PRETRAINING:
         assert "pretrained_eval" in variants[name]
         assert variants[name]["bc_loss_per_epoch"] == pytest.approx(result["bc_loss_per_epoch"], rel=1e-3)
+
+
+def test_a_baseline_is_probed_through_its_own_channel(tmp_path: Path, experiment_script) -> None:
+    # comm-lfd clones the K-means-augmented demos (env action × message) through the discrete
+    # channel: pretraining and the frozen variant must run on its product actions, not ours'.
+    mod = experiment_script("pretrain_probe")
+    cfg = mod.probe_config(
+        "pcp-5x5", 10, "comm-lfd", iterations=2, num_envs=16, ppo=PPOConfig(rollout_steps=256, epochs=1),
+        imitation={"demo_steps": 300, "pretrain_epochs": 1},
+    )  # fmt: skip
+    assert cfg.comm_channel == "discrete"
+    result = mod.probe(cfg, tmp_path / "work", ["frozen"], iterations=1)
+    assert result["method"] == "comm-lfd"
+    assert result["variants"]["frozen"]["eval"]["eval_mean_steps"] == result["pretrained_eval"]["eval_mean_steps"]
