@@ -8,7 +8,7 @@ the actions and the heard one-hots in the observations), GRU states carried alon
 and zeroed at their starts, exactly like the online BC term. Prints, per agent class, the share of
 demonstrated env actions that are the policy's most likely ones and, on the discrete channel, the
 share of demonstrated messages. Next to it: the final policy's closed-loop steps per episode
-(``final-eval-1000.json``, from ``experiments/final_evals.py``), so a run that fits its
+(the 1,000-episode figure ``experiments/final_evals.py`` cached, ``replay.final_eval``), so a run that fits its
 demonstrations but fails when it plays shows as exactly that. Needs the run's uncommitted
 ``checkpoint.pt`` and its cached demonstrations (or regenerates them as the run did).
 """
@@ -16,7 +16,6 @@ demonstrations but fails when it plays shows as exactly that. Needs the run's un
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import torch
@@ -26,7 +25,7 @@ from teamgail.data.samplers import segment_sampler
 from teamgail.envs.comm import split_actions
 from teamgail.errors import TeamGailError
 from teamgail.experiment.build import run_demos
-from teamgail.experiment.replay import load_run_policy
+from teamgail.experiment.replay import final_eval, load_run_policy
 from teamgail.experiment.run import demonstrations
 from teamgail.experiment.shared import data_dir
 from teamgail.nn.policy import TeamPolicy
@@ -78,8 +77,8 @@ def main() -> None:
         discrete = cfg.comm_channel == "discrete"
         demos = run_demos(cfg, demonstrations(cfg, data_dir(run)))
         acc = fit(policy, demos, discrete, args.batches)
-        cache = data_dir(run) / "final-eval-1000.json"
-        final = f"{json.loads(cache.read_text())['mean_steps']:.2f}" if cache.exists() else "—"
+        record = final_eval(run, 1000, compute=False)
+        final = "—" if record is None else f"{record['mean_steps']:.2f}"
         msg = by_class(policy, acc["message"]) if discrete else "—"
         channel = "discrete" if discrete else "none" if cfg.model.comm == "none" else f"differentiable {cfg.model.comm}"
         print(f"| {run} | {channel} | {by_class(policy, acc['env'])} | {msg} | {final} |")

@@ -4,10 +4,11 @@
 
 A run's logged evaluations use 100 episodes (standard error ~0.3–0.8 steps), too few to say
 whether a mean lands on one side of a target 0.2 steps away. This plays ``--episodes`` fresh
-episodes (sampled actions, evaluation seed 12345, the same for every run) with each finished run's
-final policy (results/<spec>/<variant>/<point>/seedS/checkpoint.pt, present only where the run was
-trained: checkpoints are not committed) and caches the figures next to it in final-eval-N.json,
-which is committed, so the table below regenerates without the checkpoints. Prints one markdown
+episodes (sampled actions, ``replay.FINAL_EVAL_SEED``, the same for every run) with each finished
+run's final policy (results/<spec>/<variant>/<point>/seedS/checkpoint.pt, present only where the
+run was trained: checkpoints are not committed) through ``replay.final_eval``, which caches the
+figures next to it in final-eval-N.json. That file is committed, so the table below regenerates
+without the checkpoints. Prints one markdown
 row per (spec, variant, env): the per-seed means, the mean over seeds ± its standard error (the
 spread of the seed means), and the target.
 """
@@ -22,38 +23,13 @@ from pathlib import Path
 
 import numpy as np
 
-from teamgail.atomic import write_text
-from teamgail.experiment.replay import evaluate_run
+from teamgail.experiment.replay import final_eval
 from teamgail.experiment.shared import data_dir
 from teamgail.experts.registry import THESIS_TABLE2
 
-EVAL_SEED = 12345
 TARGET_FACTORS = {"pp-5x5": 1.2, "pcp-5x5": 1.2, "fc-5x5": 1.5, "pcp-10x10": 1.3}
 """Issue 4's targets as multiples of the thesis' expert (Table 2): ≤ 1.2× / 1.2× / 1.5× at 2M env
 steps without BC, ≤ 1.3× on pcp-10x10 with online BC at 800k."""
-
-
-def final_eval(run: Path, episodes: int) -> dict | None:
-    """The cached (or freshly computed) evaluation of ``run``'s final checkpoint; None if unavailable."""
-    run = data_dir(run)  # a trial standing on another spec's run shares that run's evaluation
-    cache = run / f"final-eval-{episodes}.json"
-    if cache.exists():
-        return json.loads(cache.read_text())
-    if not (run / "summary.json").exists() or not (run / "checkpoint.pt").exists():
-        return None  # unfinished, or trained on another machine
-    stats = evaluate_run(run, episodes, EVAL_SEED)
-    summary = json.loads((run / "summary.json").read_text())
-    record = {
-        "episodes": stats.episodes,
-        "eval_seed": EVAL_SEED,
-        "mean_steps": stats.mean,
-        "std_steps": stats.std,
-        "sem_steps": stats.sem,
-        "success_rate": stats.success_rate,
-        "env_steps": summary["env_steps"],
-    }
-    write_text(cache, json.dumps(record, indent=2) + "\n")  # atomic: a killed evaluation leaves no half file
-    return record
 
 
 def table(root: Path, specs: list[str] | None, episodes: int) -> str:

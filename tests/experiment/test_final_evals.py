@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from teamgail.experiment.replay import evaluate_run
+from teamgail.experiment.replay import FINAL_EVAL_SEED, evaluate_run, final_eval
 from teamgail.experiment.spec import load_spec
 from teamgail.experiment.sweep import run_sweep
 
@@ -41,7 +41,7 @@ def test_final_evals_caches_each_run_and_tabulates_the_seed_mean(tmp_path: Path,
     records = [json.loads((r / "final-eval-12.json").read_text()) for r in runs]
     assert [r["episodes"] for r in records] == [12, 12]
     # The cached figure is the run's checkpoint evaluated with the fixed evaluation seed.
-    assert records[0]["mean_steps"] == evaluate_run(runs[0], 12, final_evals.EVAL_SEED).mean
+    assert records[0]["mean_steps"] == evaluate_run(runs[0], 12, FINAL_EVAL_SEED).mean
     mean = (records[0]["mean_steps"] + records[1]["mean_steps"]) / 2
     (row,) = [line for line in text.splitlines() if line.startswith("| tiny |")]
     assert f"| {mean:.2f} ± " in row and "(n=2)" in row and "≤ 11.6" in row
@@ -51,3 +51,5 @@ def test_final_evals_caches_each_run_and_tabulates_the_seed_mean(tmp_path: Path,
         (r / "checkpoint.pt").unlink()
     assert final_evals.table(res, None, 12) == text
     assert final_evals.table(res, ["other"], 12).count("\n") == 1  # header only
+    # Asked for the cache only, a run without one is None rather than evaluated.
+    assert final_eval(runs[0], 13, compute=False) is None and not (runs[0] / "final-eval-13.json").exists()

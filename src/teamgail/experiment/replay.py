@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Literal
 
 import torch
 
+from teamgail.atomic import write_text
 from teamgail.errors import TeamGailError
 from teamgail.experiment.build import build_env, build_policy
 from teamgail.experiment.checkpoint import CheckpointError, load_checkpoint
@@ -20,6 +22,9 @@ Which = Literal["latest", "best"]
 """latest: checkpoint.pt, the policy as training left it; best: best.pt, the policy at its best logged evaluation."""
 
 CHECKPOINT_FILES: dict[str, str] = {"latest": "checkpoint.pt", "best": "best.pt"}
+
+FINAL_EVAL_SEED = 12345
+"""The evaluation seed of every run's final-policy evaluation (the same episodes for every run)."""
 
 
 def load_run_policy(run_dir: Path, checkpoint: Which = "latest") -> tuple[TeamPolicy, object]:
@@ -54,6 +59,34 @@ def evaluate_run(
     policy, cfg = load_run_policy(run_dir, checkpoint)
     env = build_env(cfg, min(episodes, 100), seed)
     return evaluate_policy(policy, env, episodes, seed, greedy)
+
+
+def final_eval(run_dir: Path, episodes: int, compute: bool = True) -> dict | None:
+    """The final checkpoint's evaluation on ``episodes`` episodes (seed ``FINAL_EVAL_SEED``), cached in the run.
+
+    The record lives in ``final-eval-{episodes}.json`` beside the run's files, so tables regenerate from a
+    results tree without its (uncommitted) checkpoints. Without a cache it is computed (``compute``) from a
+    finished run's checkpoint.pt and written atomically; None when there is neither, or ``compute`` is off.
+    """
+    run_dir = data_dir(Path(run_dir))  # a trial standing on another spec's run shares that run's evaluation
+    cache = run_dir / f"final-eval-{episodes}.json"
+    if cache.exists():
+        return json.loads(cache.read_text())
+    if not compute or not (run_dir / "summary.json").exists() or not (run_dir / "checkpoint.pt").exists():
+        return None  # unfinished, trained on another machine, or only the cache was asked for
+    stats = evaluate_run(run_dir, episodes, FINAL_EVAL_SEED)
+    summary = json.loads((run_dir / "summary.json").read_text())
+    record = {
+        "episodes": stats.episodes,
+        "eval_seed": FINAL_EVAL_SEED,
+        "mean_steps": stats.mean,
+        "std_steps": stats.std,
+        "sem_steps": stats.sem,
+        "success_rate": stats.success_rate,
+        "env_steps": summary["env_steps"],
+    }
+    write_text(cache, json.dumps(record, indent=2) + "\n")  # atomic: a killed evaluation leaves no half file
+    return record
 
 
 def render_run(
