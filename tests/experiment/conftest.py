@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import sys
 from collections.abc import Callable
 from pathlib import Path
 from types import ModuleType
@@ -20,6 +21,7 @@ def experiment_script() -> Callable[[str], ModuleType]:
         spec = importlib.util.spec_from_file_location(name, EXPERIMENTS / f"{name}.py")
         assert spec is not None and spec.loader is not None
         module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module  # dataclasses resolve their annotations through the module's entry here
         spec.loader.exec_module(module)
         return module
 
