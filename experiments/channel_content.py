@@ -162,7 +162,7 @@ def kmeans_record(demos: Demonstrations, spec: TeamSpec) -> Record:
     cols = [i for i, c in enumerate(m.agent_classes) if c == name]
     size = spec.grid_size
     final = np.stack([demos.final_obs[m.agent_ids[i]][:, :2] for i in cols], 1)  # [episodes, K, 2]
-    xy = np.rint((final + 1) / 2 * (size - 1))  # [episodes, K, 2]
+    xy = np.rint((final + 1) / 2 * (size - 1)).astype(np.float64)  # [episodes, K, 2]
     ends = demos.episode_starts + demos.episode_lengths - 1
     ok = demos.terminated[ends] & (xy == xy[:, :1]).all((1, 2))  # all predators on one cell: the prey's
     episode = np.repeat(np.arange(len(demos.episode_starts)), demos.episode_lengths)
@@ -213,6 +213,7 @@ def decode(rec: Record, features: np.ndarray, seed: int = 0) -> dict[str, float]
     pred = np.stack([m.predict(features[test]) for m in models], 1)
     truth, seen = xy[test], rec.seen[test]
     mean = xy[train].mean(0)  # the chance decoder: the train set's mean target position
+    lims = xy[train].min(0), xy[train].max(0)  # the grid, as the train targets span it
 
     def r2(rows: np.ndarray) -> float:
         return float(1 - ((pred[rows] - truth[rows]) ** 2).sum() / ((mean - truth[rows]) ** 2).sum())
@@ -233,7 +234,7 @@ def decode(rec: Record, features: np.ndarray, seed: int = 0) -> dict[str, float]
         "error_seen": error(pred[seen], seen) if seen.any() else float("nan"),
         "chance_error_seen": error(np.broadcast_to(mean, truth[seen].shape), seen) if seen.any() else float("nan"),
         # A cell only where the target is one (the prey; a fire's centroid is not).
-        "exact_seen": float((np.rint(pred[seen]) == truth[seen]).all(1).mean())
+        "exact_seen": float((np.clip(np.rint(pred[seen]), *lims) == truth[seen]).all(1).mean())
         if seen.any() and np.array_equal(xy, np.rint(xy))
         else float("nan"),
     }
