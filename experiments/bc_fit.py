@@ -3,7 +3,7 @@
 .venv/bin/python experiments/bc_fit.py RUN_DIR [RUN_DIR ...] [--batches 20]
 
 Teacher forcing: each policy unrolls over its run's demonstrations as the run saw them (for the
-discrete-channel baselines, ``comm-lfd``, with the K-means messages of ``experts.kmeans_comm`` in
+discrete-channel baselines, ``comm-lfd``, with the K-means messages of ``data.kmeans_comm`` in
 the actions and the heard one-hots in the observations), GRU states carried along whole episodes
 and zeroed at their starts, exactly like the online BC term. Prints, per agent class, the share of
 demonstrated env actions that are the policy's most likely ones and, on the discrete channel, the

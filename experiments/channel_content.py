@@ -11,7 +11,7 @@ script plays ``--episodes`` fresh episodes (sampled actions, a fixed seed) and r
 the messages the sighted class sends — the Discrete(26) symbol of the discrete-channel runs
 (``comm-lfd``, ``rl``), one-hot, or the differentiable channel's message vectors (thesis §4.2),
 reduced by PCA to 64 dimensions — with the target's position. ``--kmeans`` (prey envs only) adds
-the symbols the ``comm-lfd`` baseline is taught (``experts.kmeans_comm``) on the first run's
+the symbols the ``comm-lfd`` baseline is taught (``data.kmeans_comm``) on the first run's
 demonstrations, with each terminated demo episode's prey cell read from the predators' final
 positions (they all stand on it).
 
@@ -153,7 +153,7 @@ def rollout_record(policy: TeamPolicy, cfg: object, episodes: int, seed: int, co
 
 def kmeans_record(demos: Demonstrations, spec: TeamSpec) -> Record:
     """The K-means symbols ``comm-lfd`` is taught, on the terminated demo episodes (prey cell from final positions)."""
-    from teamgail.experts.kmeans_comm import cluster_messages  # lazy: imports scikit-learn
+    from teamgail.data.kmeans_comm import cluster_messages  # lazy: imports scikit-learn
 
     name, target = speaker(spec)
     if target != "prey":

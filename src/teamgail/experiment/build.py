@@ -45,7 +45,7 @@ def run_demos(cfg: TrainConfig, demos: Demonstrations | None) -> Demonstrations 
     """The demos as the run's env sees them: with K-means messages in the comm spaces on the discrete channel."""
     if demos is None or cfg.comm_channel != "discrete":
         return demos
-    from teamgail.experts.kmeans_comm import kmeans_comm_demos  # lazy: imports scikit-learn
+    from teamgail.data.kmeans_comm import kmeans_comm_demos  # lazy: imports scikit-learn
 
     return kmeans_comm_demos(demos, comm_spec(demo_spec(cfg), VOCAB))
 

@@ -12,9 +12,9 @@ import pytest
 
 from teamgail.data.collect import collect_demonstrations, derive_seeds
 from teamgail.data.dataset import check_spec
+from teamgail.data.kmeans_comm import cluster_messages, heard_onehot, kmeans_comm_demos, previous_obs
 from teamgail.envs.comm import VOCAB, DiscreteComm, split_actions
 from teamgail.envs.registry import make_env
-from teamgail.experts.kmeans_comm import cluster_messages, heard_onehot, kmeans_comm_demos, previous_obs
 
 
 @pytest.fixture(scope="module", params=["pcp-5x5", "fc-5x5"])
