@@ -7,13 +7,13 @@ The blind agents need one fact they cannot sense: where the target is — the pr
 Predator-Prey and Predator-Capture-Prey (static within an episode), the fire in FireCommander
 (here the centroid of the burning cells, which spread). Whatever channel a team uses, the question
 is whether its messages carry that fact. For each run (a finished run's ``checkpoint.pt``) the
-script plays ``--episodes`` fresh episodes (sampled actions, a fixed seed) and records at every step
-the messages the sighted class sends — the Discrete(26) symbol of the discrete-channel runs
-(``comm-lfd``, ``rl``), one-hot, or the differentiable channel's message vectors (thesis §4.2),
-reduced by PCA to 64 dimensions — with the target's position. ``--kmeans`` (prey envs only) adds
-the symbols the ``comm-lfd`` baseline is taught (``data.kmeans_comm``) on the first run's
-demonstrations, with each terminated demo episode's prey cell read from the predators' final
-positions (they all stand on it).
+script plays ``--episodes`` fresh episodes (sampled actions, a fixed seed, each env copy its share
+of them) and records at every step the messages the sighted class sends — the Discrete(26) symbol
+of the discrete-channel runs (``comm-lfd``, ``rl``), one-hot, or the differentiable channel's
+message vectors (thesis §4.2), reduced by PCA to 64 dimensions — with the target's position.
+``--kmeans`` (prey envs only) adds the symbols the ``comm-lfd`` baseline is taught
+(``data.kmeans_comm``) on the first run's demonstrations, with each terminated demo episode's
+prey cell read from the predators' final positions (they all stand on it).
 
 Gradient-boosted trees (scikit-learn's HistGradientBoostingRegressor, early-stopped) regress the
 target's x and y from one step's messages (``--history K``: from the last K steps' messages, what a
@@ -48,10 +48,12 @@ from teamgail.data.dataset import Demonstrations
 from teamgail.envs.comm import VOCAB, split_actions
 from teamgail.errors import TeamGailError
 from teamgail.experiment.build import build_env, demo_spec
+from teamgail.experiment.evaluate import RecordingController
 from teamgail.experiment.replay import load_run_policy
 from teamgail.experiment.run import demonstrations
 from teamgail.experiment.shared import data_dir
-from teamgail.nn.policy import TeamPolicy
+from teamgail.experts.evaluate import run_episodes
+from teamgail.nn.policy import StepOut, TeamPolicy
 from teamgail.spaces import TeamSpec
 
 TARGETS = ("prey", "fire")
@@ -122,31 +124,26 @@ def rollout_record(policy: TeamPolicy, cfg: object, episodes: int, seed: int, co
     spec = env.spec
     name = speaker(spec)[0]
     sl, discrete = policy.spec.class_slices[name], cfg.comm_channel == "discrete"
-    gen = torch.Generator().manual_seed(seed)
-    obs = env.reset(seed)
-    e = env.num_envs
-    h, starts = policy.initial_state(e), torch.ones(e, dtype=torch.bool)
-    seen, ep_id, next_id = np.zeros(e, bool), np.arange(e), e
     steps: list[tuple[np.ndarray, ...]] = []
-    finished: list[int] = []
-    while len(finished) < episodes:
-        seen |= sees_target(spec, obs[name]).any(-1)
+    seen = np.zeros(env.num_envs, bool)
+    last_episode = np.full(env.num_envs, -1)
+
+    def record(obs: dict, actions: np.ndarray, out: StepOut, episode: np.ndarray, rows: np.ndarray) -> None:
+        seen[episode != last_episode] = False  # a new episode in that copy
+        last_episode[:] = episode
+        seen[:] |= sees_target(spec, obs[name]).any(-1)
         target = target_xy(env.state, spec.grid_size)  # a discrete-comm wrapper shares the env's state
-        out = policy.step({k: torch.from_numpy(v) for k, v in obs.items()}, h, starts)
-        probs = torch.softmax(out.logits, -1).reshape(-1, out.logits.shape[-1])
-        actions = torch.multinomial(probs, 1, generator=gen).reshape(out.logits.shape[:-1]).numpy()
-        feats = one_hot(split_actions(actions[:, sl])[1]) if discrete else out.messages[:, sl].reshape(e, -1).numpy()
-        pos = obs[name][..., :2].reshape(e, -1)
-        steps.append((feats.astype(np.float32), target, ep_id.copy(), seen.copy(), pos))
-        res = env.step(actions)
-        obs, h, starts = res.obs, out.h, torch.zeros(e, dtype=torch.bool)
-        for i in res.done_idx:
-            finished.append(int(ep_id[i]))
-            ep_id[i], next_id = next_id, next_id + 1
-            seen[i], starts[i] = False, True
-    keep = finished[:episodes]  # whole episodes only, the first ``episodes`` to finish
+        if discrete:
+            feats = one_hot(split_actions(actions[:, sl])[1])
+        else:
+            feats = out.messages[:, sl].reshape(len(actions), -1).numpy()
+        pos = obs[name][..., :2].reshape(len(actions), -1)
+        steps.append((feats[rows].astype(np.float32), target[rows], episode[rows], seen[rows], pos[rows]))
+
+    # run_episodes plays each copy's quota of episodes: "the first M to finish" would favour short ones.
+    run_episodes(env, RecordingController(policy, env.num_envs, seed, episodes, record), episodes, seed)
     feats, target, episode, seen_all, pos = (np.concatenate(x) for x in zip(*steps))
-    rows = np.flatnonzero(np.isin(episode, keep) & np.isfinite(target).all(1))
+    rows = np.flatnonzero(np.isfinite(target).all(1))
     rows = rows[np.argsort(episode[rows], kind="stable")]  # episode by episode, each in time order
     return Record(feats[rows], target[rows], episode[rows], seen_all[rows], pos[rows])
 

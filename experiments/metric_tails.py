@@ -14,6 +14,12 @@ per run; a column a run did not log shows as "—". With ``--at`` it prints the 
 iterations instead of tail means (the "the logged evaluations read ... at iteration ..." figures); with
 ``--between FIRST LAST`` it averages over those iterations (the "around iteration N" figures).
 Nothing is recomputed or trained.
+
+A plain mean weighs every iteration alike. For the per-episode columns (``mean_episode_length``,
+``success_rate``: means over the episodes that finished in an iteration), ``--weighted`` weighs
+each iteration by its ``episodes`` instead, which gives the share of *training episodes*: at the
+first iterations from a synchronised reset only the short episodes have finished yet (one to three
+successes at iteration 1 of an 80-step env), which a plain mean counts as a whole iteration.
 """
 
 from __future__ import annotations
@@ -25,26 +31,35 @@ from pathlib import Path
 from teamgail.experiment.run import MetricsFile
 from teamgail.experiment.shared import data_dir
 
+EPISODE_COLUMNS = frozenset({"mean_episode_length", "success_rate"})
+"""Columns that are means over the episodes finished in an iteration (``--weighted`` weighs them by ``episodes``)."""
 
-def _means(rows: list[dict[str, str]], columns: list[str]) -> dict[str, float]:
-    """Mean of each column over ``rows``, blanks and NaN skipped (NaN where never logged)."""
+
+def _means(rows: list[dict[str, str]], columns: list[str], weighted: bool = False) -> dict[str, float]:
+    """Mean of each column over ``rows``, blanks and NaN skipped (NaN where never logged).
+
+    ``weighted``: the per-episode columns weighted by each row's ``episodes`` (rows without one skipped).
+    """
     out = {}
     for col in columns:
-        values = [float(r[col]) for r in rows if r.get(col) not in (None, "")]
-        values = [v for v in values if not math.isnan(v)]
-        out[col] = sum(values) / len(values) if values else float("nan")
+        pairs = [(float(r[col]), float(r.get("episodes") or 1.0)) for r in rows if r.get(col) not in (None, "")]
+        pairs = [(v, w) for v, w in pairs if not math.isnan(v)]
+        if not (weighted and col in EPISODE_COLUMNS):
+            pairs = [(v, 1.0) for v, _ in pairs]
+        total = sum(w for _, w in pairs)
+        out[col] = sum(v * w for v, w in pairs) / total if total else float("nan")
     return out
 
 
-def tail_means(run: Path, columns: list[str], last: int) -> dict[str, float]:
+def tail_means(run: Path, columns: list[str], last: int, weighted: bool = False) -> dict[str, float]:
     """Mean of each column over the last ``last`` rows of ``run``'s metrics.csv (NaN where never logged)."""
-    return _means(MetricsFile.read(data_dir(run) / "metrics.csv")[-last:], columns)  # drops a torn last row
+    return _means(MetricsFile.read(data_dir(run) / "metrics.csv")[-last:], columns, weighted)  # drops a torn row
 
 
-def window_means(run: Path, columns: list[str], first: int, last: int) -> dict[str, float]:
+def window_means(run: Path, columns: list[str], first: int, last: int, weighted: bool = False) -> dict[str, float]:
     """Mean of each column over the rows of iterations ``first``..``last`` (inclusive) of ``run``'s metrics.csv."""
     rows = MetricsFile.read(data_dir(run) / "metrics.csv")
-    return _means([r for r in rows if first <= int(float(r["iteration"])) <= last], columns)
+    return _means([r for r in rows if first <= int(float(r["iteration"])) <= last], columns, weighted)
 
 
 def values_at(run: Path, columns: list[str], iterations: list[int]) -> dict[str, float]:
@@ -72,6 +87,11 @@ def main() -> None:
         metavar=("FIRST", "LAST"),
         help="average over iterations FIRST..LAST (inclusive) instead of the last N",
     )
+    parser.add_argument(
+        "--weighted",
+        action="store_true",
+        help="weigh mean_episode_length and success_rate by each iteration's episodes (shares of training episodes)",
+    )
     args = parser.parse_args()
     if args.last < 1:
         parser.error(f"--last must be at least 1, got {args.last}")
@@ -89,9 +109,9 @@ def main() -> None:
         if args.at:
             values = values_at(run, args.columns, args.at)
         elif args.between:
-            values = window_means(run, args.columns, *args.between)
+            values = window_means(run, args.columns, *args.between, weighted=args.weighted)
         else:
-            values = tail_means(run, args.columns, args.last)
+            values = tail_means(run, args.columns, args.last, weighted=args.weighted)
         cells = ["—" if math.isnan(v) else f"{v:.3f}" for v in values.values()]
         print(f"| {run} | " + " | ".join(cells) + " |")
 

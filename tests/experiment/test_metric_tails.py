@@ -26,3 +26,14 @@ def test_window_means_average_the_rows_inside_the_inclusive_range(tmp_path: Path
     (tmp_path / "metrics.csv").write_text("iteration,a\n1.0,100\n2.0,1\n3.0,\n4.0,3\n5.0,200\n")
     assert mod.window_means(tmp_path, ["a"], 2, 4)["a"] == 2.0
     assert math.isnan(mod.window_means(tmp_path, ["a"], 6, 9)["a"])
+
+
+def test_weighted_means_count_training_episodes_not_iterations(tmp_path: Path, experiment_script) -> None:
+    mod = experiment_script("metric_tails")
+    # Iteration 1: the one episode that finished was a success; iteration 2: 1 of 99.
+    (tmp_path / "metrics.csv").write_text("iteration,episodes,success_rate,entropy\n1,1,1.0,3\n2,99,0.0101010101,1\n")
+    plain = mod.window_means(tmp_path, ["success_rate", "entropy"], 1, 2)
+    weighted = mod.window_means(tmp_path, ["success_rate", "entropy"], 1, 2, weighted=True)
+    assert abs(plain["success_rate"] - 0.50505) < 1e-4 and abs(weighted["success_rate"] - 0.02) < 1e-6
+    assert plain["entropy"] == weighted["entropy"] == 2.0  # not a per-episode column: never weighted
+    assert mod.tail_means(tmp_path, ["success_rate"], 2, weighted=True) == {"success_rate": weighted["success_rate"]}
