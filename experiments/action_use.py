@@ -11,7 +11,12 @@ agents' actions of those episodes:
 
 - ``special``: the share that are the sixth action;
 - ``on_target``: the share of those pressed on a target cell (the prey's, a burning one);
-- ``success``: the share of episodes that terminated (the task done) before the horizon.
+- ``success``: the share of episodes that terminated (the task done) before the horizon;
+- ``on_target_at_end_<class>``: the share of each class's agents standing on a target (the prey's
+  cell, a burning one) at the start of each episode's last step — in Predator-Capture-Prey the
+  episode ends only when every agent stands on the prey (and every capture agent has captured),
+  so this tells which class the failing teams miss. A capture agent's presses on the prey after it
+  has captured count among its hits too (it is frozen there), so read ``hits`` with that in mind.
 
 A team whose blind agents cannot tell where the target is can still press the action at random
 and sometimes hit; one that learns to press it less without knowing better where, hits less.
@@ -38,14 +43,14 @@ from teamgail.spaces import TeamSpec
 
 SPECIAL = 5
 """The blind classes' sixth action (capture / extinguish, ENVS.md §1)."""
-BLIND_CELLS = {"capture": "cap", "action": "act"}
-"""State key of each blind class's cells (flat y·N + x), per env family."""
+CELLS = {"predator": "pred", "capture": "cap", "perception": "perc", "action": "act"}
+"""State key of each class's cells (flat y·N + x), per env family."""
 
 
 def blind_class(spec: TeamSpec) -> str:
     """The class that has the sixth action and no vision."""
     for cls in spec.classes:
-        if cls.blind and cls.n_actions > SPECIAL and cls.name in BLIND_CELLS:
+        if cls.blind and cls.n_actions > SPECIAL and cls.name in CELLS:
             return cls.name
     raise TeamGailError(f"action_use needs an env with blind capture or action agents (pcp, fc), not {spec.env_id}.")
 
@@ -63,8 +68,10 @@ def action_use(policy: TeamPolicy, cfg: object, episodes: int, seed: int, copies
     """Play ``episodes`` episodes (each copy its share) and count the blind agents' sixth actions."""
     env = build_env(cfg, min(copies, episodes), seed)
     name = blind_class(env.spec)
-    sl, key = env.spec.class_slices[name], BLIND_CELLS[name]
+    sl, key = env.spec.class_slices[name], CELLS[name]
     counts = {"actions": 0, "special": 0, "on_target": 0}
+    classes = [c.name for c in env.spec.classes if c.name in CELLS]
+    at_end: dict[int, np.ndarray] = {}  # episode -> share of each class on a target, at its latest step
 
     def record(obs: dict, actions: np.ndarray, out: StepOut, episode: np.ndarray, rows: np.ndarray) -> None:
         moves = split_actions(actions)[0] if cfg.comm_channel == "discrete" else actions
@@ -73,6 +80,8 @@ def action_use(policy: TeamPolicy, cfg: object, episodes: int, seed: int, copies
         counts["actions"] += pressed.size
         counts["special"] += int(pressed.sum())
         counts["on_target"] += int((pressed & hit).sum())
+        shares = np.stack([on_target(env.state, env.state[CELLS[c]]).mean(1) for c in classes], 1)  # [E, classes]
+        at_end.update({int(episode[r]): shares[r] for r in rows})
 
     policy.eval()
     stats = run_episodes(env, RecordingController(policy, env.num_envs, seed, episodes, record), episodes, seed)
@@ -83,6 +92,8 @@ def action_use(policy: TeamPolicy, cfg: object, episodes: int, seed: int, copies
         "special": counts["special"] / counts["actions"],
         "on_target": counts["on_target"] / max(counts["special"], 1),
         "presses_on_target_per_episode": counts["on_target"] / stats.episodes,
+        # Before each episode's last action: where the team stood when it finished or ran out of time.
+        **{f"on_target_at_end_{c}": float(v) for c, v in zip(classes, np.mean(list(at_end.values()), 0))},
     }
 
 
@@ -108,14 +119,17 @@ def main() -> None:
             rows.append({"team": "/".join(Path(run).parts[-4:]), **action_use(policy, cfg, args.episodes, args.seed)})
     except TeamGailError as err:  # a user's mistake: one line, no traceback
         raise SystemExit(f"action_use: {err}") from None
+    ends = [k for k in rows[0] if k.startswith("on_target_at_end_")]
     print(
-        "| team | steps/episode | success | sixth action, share of actions | of which on a target | hits per episode |"
+        "| team | steps/episode | success | sixth action, share of actions | of which on a target | hits per episode | "
+        + " | ".join(f"{k.removeprefix('on_target_at_end_')} agents on a target at the end" for k in ends)
+        + " |"
     )
-    print("|---|---|---|---|---|---|")
+    print("|---|" + "---|" * (5 + len(ends)))
     for r in rows:
         print(
             f"| {r['team']} | {r['mean_steps']:.2f} | {r['success']:.3f} | {r['special']:.3f} | {r['on_target']:.3f} "
-            f"| {r['presses_on_target_per_episode']:.2f} |"
+            f"| {r['presses_on_target_per_episode']:.2f} | " + " | ".join(f"{r[k]:.2f}" for k in ends) + " |"
         )
     if args.out:
         write_text(args.out, json.dumps({"episodes": args.episodes, "seed": args.seed, "rows": rows}, indent=2) + "\n")

@@ -39,6 +39,7 @@ def test_a_team_that_only_presses_capture_off_the_prey_is_counted_so(experiment_
     # Nobody moves and every unit starts on its own cell, so capture is pressed always, never on the prey.
     assert got["special"] == 1.0 and got["on_target"] == 0.0 and got["success"] == 0.0
     assert got["episodes"] == 6 and got["mean_steps"] == 40.0  # pcp-5x5's horizon
+    assert got["on_target_at_end_predator"] == 0.0 and got["on_target_at_end_capture"] == 0.0
 
 
 def test_targets_are_the_prey_cell_or_a_burning_one(experiment_script) -> None:
