@@ -42,7 +42,7 @@ class PolicyController(TeamController):
         return torch.multinomial(probs, 1, generator=self.generator).reshape(out.logits.shape[:-1]).numpy()
 
 
-Record = Callable[[Obs, np.ndarray, StepOut, np.ndarray, np.ndarray], None]
+StepRecorder = Callable[[Obs, np.ndarray, StepOut, np.ndarray, np.ndarray], None]
 """``record(obs, actions [E, N], out, episode [E], rows)``: one step; ``rows`` int [R] are the copies to keep."""
 
 
@@ -55,7 +55,7 @@ class RecordingController(PolicyController):
     """
 
     def __init__(
-        self, policy: TeamPolicy, num_envs: int, seed: int, episodes: int, record: Record, greedy: bool = False
+        self, policy: TeamPolicy, num_envs: int, seed: int, episodes: int, record: StepRecorder, greedy: bool = False
     ) -> None:
         super().__init__(policy, num_envs, seed, greedy)
         self.record, self.quota = record, episode_quota(episodes, num_envs)
