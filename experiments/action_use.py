@@ -35,9 +35,8 @@ from teamgail.atomic import write_text
 from teamgail.envs.comm import split_actions
 from teamgail.errors import TeamGailError
 from teamgail.experiment.build import build_env, build_policy
-from teamgail.experiment.evaluate import RecordingController
+from teamgail.experiment.evaluate import evaluate_policy
 from teamgail.experiment.replay import load_run_policy
-from teamgail.experts.evaluate import run_episodes
 from teamgail.nn.policy import StepOut, TeamPolicy
 from teamgail.spaces import TeamSpec
 
@@ -68,7 +67,7 @@ def action_use(policy: TeamPolicy, cfg: object, episodes: int, seed: int, copies
     """Play ``episodes`` episodes (each copy its share) and count the blind agents' sixth actions."""
     env = build_env(cfg, min(copies, episodes), seed)
     name = blind_class(env.spec)
-    sl, key = env.spec.class_slices[name], CELLS[name]
+    sl = env.spec.class_slices[name]
     counts = {"actions": 0, "special": 0, "on_target": 0}
     classes = [c.name for c in env.spec.classes if c.name in CELLS]
     at_end: dict[int, np.ndarray] = {}  # episode -> share of each class on a target, at its latest step
@@ -76,15 +75,14 @@ def action_use(policy: TeamPolicy, cfg: object, episodes: int, seed: int, copies
     def record(obs: dict, actions: np.ndarray, out: StepOut, episode: np.ndarray, rows: np.ndarray) -> None:
         moves = split_actions(actions)[0] if cfg.comm_channel == "discrete" else actions
         pressed = moves[rows][:, sl] == SPECIAL  # [R, K]
-        hit = on_target(env.state, env.state[key])[rows]  # the state the actions are taken in
+        on = {c: on_target(env.state, env.state[CELLS[c]]) for c in classes}  # the state the actions are taken in
         counts["actions"] += pressed.size
         counts["special"] += int(pressed.sum())
-        counts["on_target"] += int((pressed & hit).sum())
-        shares = np.stack([on_target(env.state, env.state[CELLS[c]]).mean(1) for c in classes], 1)  # [E, classes]
+        counts["on_target"] += int((pressed & on[name][rows]).sum())
+        shares = np.stack([on[c].mean(1) for c in classes], 1)  # [E, classes]
         at_end.update({int(episode[r]): shares[r] for r in rows})
 
-    policy.eval()
-    stats = run_episodes(env, RecordingController(policy, env.num_envs, seed, episodes, record), episodes, seed)
+    stats = evaluate_policy(policy, env, episodes, seed, record=record)
     return {
         "episodes": stats.episodes,
         "mean_steps": stats.mean,

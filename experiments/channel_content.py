@@ -48,11 +48,10 @@ from teamgail.data.dataset import Demonstrations
 from teamgail.envs.comm import VOCAB, split_actions
 from teamgail.errors import TeamGailError
 from teamgail.experiment.build import build_env, demo_spec
-from teamgail.experiment.evaluate import RecordingController
+from teamgail.experiment.evaluate import evaluate_policy
 from teamgail.experiment.replay import load_run_policy
 from teamgail.experiment.run import demonstrations
 from teamgail.experiment.shared import data_dir
-from teamgail.experts.evaluate import run_episodes
 from teamgail.nn.policy import StepOut, TeamPolicy
 from teamgail.spaces import TeamSpec
 
@@ -140,8 +139,8 @@ def rollout_record(policy: TeamPolicy, cfg: object, episodes: int, seed: int, co
         pos = obs[name][..., :2].reshape(len(actions), -1)
         steps.append((feats[rows].astype(np.float32), target[rows], episode[rows], seen[rows], pos[rows]))
 
-    # run_episodes plays each copy's quota of episodes: "the first M to finish" would favour short ones.
-    run_episodes(env, RecordingController(policy, env.num_envs, seed, episodes, record), episodes, seed)
+    # Each copy plays its quota of episodes: "the first M to finish" would favour short ones.
+    evaluate_policy(policy, env, episodes, seed, record=record)
     feats, target, episode, seen_all, pos = (np.concatenate(x) for x in zip(*steps))
     rows = np.flatnonzero(np.isfinite(target).all(1))
     rows = rows[np.argsort(episode[rows], kind="stable")]  # episode by episode, each in time order

@@ -82,13 +82,24 @@ class RecordingController(PolicyController):
 
 
 def evaluate_policy(
-    policy: TeamPolicy, env: BatchedEnv, episodes: int, seed: int, greedy: bool = False
+    policy: TeamPolicy,
+    env: BatchedEnv,
+    episodes: int,
+    seed: int,
+    greedy: bool = False,
+    record: StepRecorder | None = None,
 ) -> EpisodeStats:
-    """Play ``episodes`` fresh episodes on ``env`` (reset with ``seed``); the policy is left unchanged."""
+    """Play ``episodes`` fresh episodes on ``env`` (reset with ``seed``); the policy is left unchanged.
+
+    ``record``: every evaluated step is also handed to it (``RecordingController``), for analyses.
+    """
     was_training = policy.training
     policy.eval()
     try:
-        ctrl = PolicyController(policy, env.num_envs, seed, greedy)
+        if record is None:
+            ctrl = PolicyController(policy, env.num_envs, seed, greedy)
+        else:
+            ctrl = RecordingController(policy, env.num_envs, seed, episodes, record, greedy)
         return run_episodes(env, ctrl, episodes, seed)
     finally:
         policy.train(was_training)
