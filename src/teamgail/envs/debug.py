@@ -35,7 +35,7 @@ class RelayConfig:
 class Relay(BatchedEnv):
     """E copies of Relay; state: ``symbol [E]``, ``t [E]``."""
 
-    def __init__(self, config: RelayConfig, num_envs: int = 1, seed: int | None = None, env_id: str = "relay"):
+    def __init__(self, config: RelayConfig, num_envs: int = 1, seed: int | None = None, env_id: str = "relay") -> None:
         super().__init__(num_envs, seed)
         if config.n_listeners < 1 or config.n_symbols < 2 or config.horizon < 1:
             raise TeamGailError("Relay needs n_listeners >= 1, n_symbols >= 2 and horizon >= 1.")

@@ -31,7 +31,9 @@ class PredatorPreyConfig:
 class PredatorPrey(BatchedEnv):
     """E copies of Predator-Prey; state: flat cells ``pred [E, P]`` and ``prey [E]`` (c = y·N + x), ``t [E]``."""
 
-    def __init__(self, config: PredatorPreyConfig, num_envs: int = 1, seed: int | None = None, env_id: str = "pp"):
+    def __init__(
+        self, config: PredatorPreyConfig, num_envs: int = 1, seed: int | None = None, env_id: str = "pp"
+    ) -> None:
         super().__init__(num_envs, seed)
         self.config = config
         predator = AgentClass("predator", config.n_predators, 5, config.vision, CHANNELS)
