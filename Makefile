@@ -21,17 +21,17 @@ run: $(STAMP)
 	$(BIN)/teamgail quickstart --out runs/quickstart
 
 test: $(STAMP)
-	$(BIN)/ruff check src tests bench experiments
-	$(BIN)/ruff format --check src tests bench experiments
+	$(BIN)/ruff check src tests bench experiments examples
+	$(BIN)/ruff format --check src tests bench experiments examples
 	$(BIN)/python -m pytest -n 2 tests
 
 lint: $(STAMP)
-	$(BIN)/ruff check src tests bench experiments
-	$(BIN)/ruff format --check src tests bench experiments
+	$(BIN)/ruff check src tests bench experiments examples
+	$(BIN)/ruff format --check src tests bench experiments examples
 
 format: $(STAMP)
-	$(BIN)/ruff format src tests bench experiments
-	$(BIN)/ruff check --fix src tests bench experiments
+	$(BIN)/ruff format src tests bench experiments examples
+	$(BIN)/ruff check --fix src tests bench experiments examples
 
 bench: $(STAMP)
 	$(BIN)/python bench/env_throughput.py
