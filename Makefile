@@ -23,11 +23,13 @@ run: $(STAMP)
 test: $(STAMP)
 	$(BIN)/ruff check src tests bench experiments examples
 	$(BIN)/ruff format --check src tests bench experiments examples
+	$(BIN)/mypy
 	$(BIN)/python -m pytest -n 2 tests
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests bench experiments examples
 	$(BIN)/ruff format --check src tests bench experiments examples
+	$(BIN)/mypy
 
 format: $(STAMP)
 	$(BIN)/ruff format src tests bench experiments examples

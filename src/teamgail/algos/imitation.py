@@ -15,7 +15,7 @@ discriminator, the reverse model, the samplers and their generators, all in ``st
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, TypedDict
 
 import torch
 from torch import Tensor, nn
@@ -32,6 +32,14 @@ from teamgail.discriminators.rewards import RewardTransform, log_d
 from teamgail.errors import TeamGailError
 from teamgail.nn.policy import TeamPolicy
 from teamgail.nn.reverse import reconstruction_loss
+
+
+class Hooks(TypedDict, total=False):
+    """Keyword arguments of ``train_iteration`` that plug an imitation objective into PPO."""
+
+    reward_fn: RewardFn | None
+    on_rollout: RolloutHook | None
+    extra_loss: ExtraLoss | None
 
 
 class Imitation:
@@ -110,7 +118,7 @@ class Imitation:
             loss = loss + self.bc_weight * bc
         return loss
 
-    def hooks(self) -> dict[str, RewardFn | RolloutHook | ExtraLoss | None]:
+    def hooks(self) -> Hooks:
         """Keyword arguments for ``train_iteration`` (``extra_loss`` None when λ1 = λ2 = 0)."""
         extra = self.extra_loss if self.rec_weight > 0 or self.bc_weight > 0 else None
         return {"reward_fn": self.reward_fn, "on_rollout": self.on_rollout, "extra_loss": extra}
@@ -153,5 +161,5 @@ class Imitation:
         saved = state.get("absorbing")  # absent in checkpoints written before absorbing states existed
         if (saved is None) != (self.absorbing is None):
             raise TeamGailError(f"the saved imitation state {'lacks' if saved is None else 'has'} absorbing states.")
-        if self.absorbing is not None:
+        if self.absorbing is not None and saved is not None:
             self.absorbing.load_extra_state(saved)

@@ -147,4 +147,4 @@ def summarize(history: Sequence[dict[str, float]], last: int = 10) -> dict[str, 
     tail = np.array([[h[k] for k in history[-1]] for h in history[-last:]], dtype=np.float64)  # [last, K]
     valid = ~np.isnan(tail)
     means = np.where(valid, tail, 0.0).sum(0) / np.maximum(valid.sum(0), 1)
-    return {k: float(m) if v else float("nan") for k, m, v in zip(history[-1], means, valid.any(0))}
+    return {k: float(m) if v else float("nan") for k, m, v in zip(history[-1], means, np.any(valid, axis=0))}

@@ -20,6 +20,7 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -183,12 +184,12 @@ def plot_lines(lines: list[Line], levels: dict[str, float], out: Path, title: st
         ax.grid(alpha=0.3)
     for ax in list(axes.flat)[len(envs) :]:
         ax.axis("off")
-    handles: dict[str, object] = {}
+    handles: dict[str, Any] = {}  # label -> matplotlib Artist (matplotlib is imported lazily)
     for ax in axes.flat:
         for h, lab in zip(*ax.get_legend_handles_labels()):
             handles.setdefault(lab, h)
     ncol = min(5, len(handles)) if ncols > 1 else 2  # one panel is too narrow for a legend of one row
-    fig.legend(handles.values(), handles.keys(), loc="lower center", ncol=ncol, fontsize=8)
+    fig.legend(list(handles.values()), list(handles.keys()), loc="lower center", ncol=ncol, fontsize=8)
     fig.suptitle(title)
     bottom = (0.08 if ncol >= len(handles) else 0.16) if nrows == 1 else 0.05
     fig.tight_layout(rect=(0, bottom, 1, 1))
@@ -297,10 +298,10 @@ def plot_results(
         return [out / "results.md", out / "results.csv"]
     levels = expert_levels(experts)
     expert_label = "expert (measured)" if experts is not None else "expert (thesis Table 2)"
-    lines = group_lines(runs, np.random.default_rng(seed), n_boot)
+    curves = group_lines(runs, np.random.default_rng(seed), n_boot)
     title = " + ".join(d.resolve().name for d in dirs)
-    written.append(plot_lines(lines, levels, out / "curves.png", title, expert_label))
-    rows = results_table(lines, levels)
+    written.append(plot_lines(curves, levels, out / "curves.png", title, expert_label))
+    rows = results_table(curves, levels)
     write_text(out / "results.md", _markdown(rows, title))
     write_text(out / "results.csv", _csv(rows))
     return [*written, out / "results.md", out / "results.csv"]

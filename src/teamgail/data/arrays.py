@@ -240,7 +240,7 @@ def controller_factory(obj: Any, name: str | None = None) -> ControllerFactory:
         return obj
     if not callable(obj):
         raise TeamGailError(f"an expert must be a TeamController subclass or a function, got {type(obj).__name__}.")
-    label = name or getattr(obj, "__name__", "function")
+    label = name or str(getattr(obj, "__name__", "function"))
     try:
         sig = inspect.signature(obj)
     except (TypeError, ValueError):

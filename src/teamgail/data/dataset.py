@@ -154,7 +154,8 @@ def _check_seal(p: Path) -> None:
     if head.startswith(_SIGNATURE):
         return  # written by another tool without our header: HDF5 and the validation below still apply
     m = _HEADER.match(head)
-    require(m is not None, "it is not an HDF5 file with a teamgail header, so it is not a demonstration file.")
+    if m is None:
+        raise DatasetError("it is not an HDF5 file with a teamgail header, so it is not a demonstration file.")
     version, size = int(m.group(1)), int(m.group(2))
     require(version <= SCHEMA_VERSION, f"schema version {version} is newer than this teamgail reads; upgrade it.")
     actual = p.stat().st_size

@@ -8,6 +8,8 @@ an untrained ``log D`` reward (the termination bias of GAIL on variable-horizon 
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 
 from teamgail.discriminators.base import (
@@ -27,7 +29,7 @@ from teamgail.spaces import TeamSpec
 
 DISCRIMINATOR_KINDS = ("local", "central", "mixed", "control")
 
-_CLASSES: dict[str, type[Discriminator]] = {
+_CLASSES: dict[str, Callable[[TeamSpec, int, torch.Generator | None], Discriminator]] = {
     "local": LocalDiscriminator,
     "central": CentralDiscriminator,
     "mixed": MixedDiscriminator,

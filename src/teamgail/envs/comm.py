@@ -129,7 +129,7 @@ class StepDiscreteComm(BatchedEnv):
         self.spec = comm_spec(inner.spec, vocab)
         self._heard = _Heard(self.spec, inner.spec.n_agents, vocab)
 
-    @property  # type: ignore[override]
+    @property
     def keep_final_frames(self) -> bool:
         """Passed through to the wrapped env, which draws the frames."""
         return self.inner.keep_final_frames
@@ -138,7 +138,7 @@ class StepDiscreteComm(BatchedEnv):
     def keep_final_frames(self, value: bool) -> None:
         self.inner.keep_final_frames = value
 
-    @property  # type: ignore[override]
+    @property
     def final_frames(self) -> dict:
         """The wrapped env's frames of the copies that finished in the last ``step``."""
         return self.inner.final_frames

@@ -203,9 +203,10 @@ class Workers:
     """The copies split into contiguous chunks, one per worker process, talked to through pipes."""
 
     def __init__(self, factory: Factory, team: Team, num_envs: int, workers: int, start_method: str) -> None:
-        ctx = mp.get_context(start_method)
+        ctx: Any = mp.get_context(start_method)  # typeshed's BaseContext declares no Process
         self.chunks = [c for c in np.array_split(np.arange(num_envs), min(workers, num_envs)) if c.size]
-        self.conns, self.procs = [], []
+        self.conns: list[Any] = []
+        self.procs: list[Any] = []
         # Finalizer first: if a later start fails, the ones already running are still shut down.
         self._finalizer = weakref.finalize(self, _shutdown, self.conns, self.procs)
         for chunk in self.chunks:

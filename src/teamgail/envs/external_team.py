@@ -103,8 +103,9 @@ def infer_team(env: Any, env_id: str, max_steps: int | None = None, classes: Map
         members.setdefault(classes[a] if classes is not None else class_of(a), []).append(a)
     out_classes, names, starts = [], [], []
     for cname, group in members.items():
-        if classes is None and all(_SUFFIX.match(a) for a in group):
-            group = sorted(group, key=lambda a: int(_SUFFIX.match(a).group(2)))  # agent_2 before agent_10
+        numbered = {a: int(m.group(2)) for a in group if (m := _SUFFIX.match(a))}
+        if classes is None and len(numbered) == len(group):
+            group = sorted(group, key=numbered.__getitem__)  # agent_2 before agent_10
         obs_space, act_space = env.observation_space(group[0]), env.action_space(group[0])
         for a in group:
             _check_obs_space(a, env.observation_space(a))

@@ -131,7 +131,7 @@ class FireCommander(BatchedEnv):
         act_reward = base[:, None] + FRONT_BONUS * bonus
         self._propagate(burning)
         # Step 7: done when no cell burns after propagation (a live front always re-ignites its cell).
-        terminated = ~burning.any(-1)
+        terminated = ~np.any(burning, axis=-1)
         reward = np.concatenate([perc_reward, act_reward], axis=1).astype(np.float32)
         return reward, terminated
 

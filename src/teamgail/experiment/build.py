@@ -6,9 +6,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from teamgail.algos.imitation import Imitation
-from teamgail.algos.ppo import ExtraLoss
-from teamgail.algos.trainer import Learner, RewardFn, RolloutHook, make_learner
+from teamgail.algos.imitation import Hooks, Imitation
+from teamgail.algos.trainer import Learner, make_learner
 from teamgail.data.dataset import Demonstrations
 from teamgail.data.samplers import demo_sampler, segment_sampler
 from teamgail.discriminators import DiscriminatorTrainer, make_discriminator, make_reward_fn
@@ -130,7 +129,7 @@ def build_imitation(
     data_gen = stream_generator(cfg.seed, "disc_data")
     trainer = DiscriminatorTrainer(disc, lr, data_gen)
     gail = cfg.uses_demos and cfg.method != "rl"
-    expert = demo_sampler(demos, spec, stream_generator(cfg.seed, "expert")) if gail else None
+    expert = demo_sampler(demos, spec, stream_generator(cfg.seed, "expert")) if gail and demos is not None else None
     bc = None
     if cfg.uses_demos and im.bc != "none":
         assert demos is not None and cfg.model.hidden is not None
@@ -160,6 +159,6 @@ def build_imitation(
 class EnvRewardBC(Imitation):
     """rl with behavioural cloning: the env's reward, no discriminator steps, only the λ2·L_BC loss (fig. 3)."""
 
-    def hooks(self) -> dict[str, RewardFn | RolloutHook | ExtraLoss | None]:
+    def hooks(self) -> Hooks:
         """Only ``extra_loss`` (None without online BC, e.g. bc pretrain)."""
         return {"reward_fn": None, "on_rollout": None, "extra_loss": self.extra_loss if self.bc_weight > 0 else None}

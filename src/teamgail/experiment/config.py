@@ -12,7 +12,7 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, get_args
+from typing import Any, Literal, cast, get_args
 
 from teamgail.algos.ppo import PPOConfig
 from teamgail.envs.registry import check_env_id
@@ -154,9 +154,9 @@ class TrainConfig:
     (imitation.demo_steps, imitation.demo_seed) and cached in the run directory."""
 
     @property
-    def difficulty(self) -> str:
+    def difficulty(self) -> Preset:
         """The preset actually used."""
-        return check_env_id(self.env).difficulty if self.preset == "auto" else self.preset
+        return cast(Preset, check_env_id(self.env).difficulty) if self.preset == "auto" else self.preset
 
     @property
     def uses_demos(self) -> bool:
@@ -195,7 +195,7 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
     )
     b = cfg.ppo.segments_per_minibatch or p.segments_per_minibatch  # None: the preset's (an explicit 8 stays 8)
     ppo = dataclasses.replace(cfg.ppo, segments_per_minibatch=b)
-    imitation = _resolve_imitation(cfg, p, ppo.segments_per_minibatch)
+    imitation = _resolve_imitation(cfg, p, b)
     out = dataclasses.replace(
         cfg,
         preset=cfg.difficulty,
@@ -370,7 +370,7 @@ def _coerce(tp: Any, value: Any, where: str) -> Any:
         if value not in get_args(tp):
             raise TeamGailError(f"{where} must be one of {', '.join(map(repr, get_args(tp)))}, got {value!r}.")
         return value
-    if dataclasses.is_dataclass(tp):
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
         return from_dict(tp, value, where)
     if tp is bool:
         if not isinstance(value, bool):

@@ -12,7 +12,7 @@ from teamgail.atomic import write_text
 from teamgail.errors import TeamGailError
 from teamgail.experiment.build import build_env, build_policy
 from teamgail.experiment.checkpoint import CheckpointError, load_checkpoint
-from teamgail.experiment.config import load_config, resolve
+from teamgail.experiment.config import TrainConfig, load_config, resolve
 from teamgail.experiment.evaluate import PolicyController, evaluate_policy
 from teamgail.experiment.shared import data_dir
 from teamgail.experts.evaluate import EpisodeStats
@@ -27,7 +27,7 @@ FINAL_EVAL_SEED = 12345
 """The evaluation seed of every run's final-policy evaluation (the same episodes for every run)."""
 
 
-def load_run_policy(run_dir: Path, checkpoint: Which = "latest") -> tuple[TeamPolicy, object]:
+def load_run_policy(run_dir: Path, checkpoint: Which = "latest") -> tuple[TeamPolicy, TrainConfig]:
     """The policy of ``run_dir``'s latest or best checkpoint and its resolved config (a shared trial: its run's)."""
     run_dir = Path(run_dir)
     if not run_dir.is_dir():

@@ -31,8 +31,10 @@ import time
 from pathlib import Path
 from typing import Any
 
+from torch import nn
+
 from teamgail.algos.bc import bc_pretrain
-from teamgail.algos.imitation import Imitation
+from teamgail.algos.imitation import Hooks, Imitation
 from teamgail.algos.trainer import Learner, train_iteration
 from teamgail.atomic import write_text
 from teamgail.data.dataset import Demonstrations, load_demonstrations, save_demonstrations
@@ -239,9 +241,9 @@ def _loop(
     else:  # a fresh run, or a checkpoint from before best records were kept in it
         kept_best = _best_eval_row(MetricsFile.read(run_dir / "metrics.csv"))  # a resume repeats the rest
         best = float(kept_best["eval_mean_steps"]) if kept_best else math.inf
-    hooks = {} if imitation is None else imitation.hooks()
+    hooks: Hooks = {} if imitation is None else imitation.hooks()
     health, saved = HealthMonitor(), start
-    modules = {"policy": learner.policy, "critic": learner.critic}
+    modules: dict[str, nn.Module | None] = {"policy": learner.policy, "critic": learner.critic}
     if imitation is not None:
         modules.update(discriminator=imitation.trainer.disc, reverse=imitation.reverse)
     try:
@@ -347,7 +349,7 @@ class MetricsFile:
         if rows or path.exists():
             buf = io.StringIO()
             if rows:
-                w = csv.DictWriter(buf, fieldnames=self.fields)
+                w = csv.DictWriter(buf, fieldnames=list(rows[0]))
                 w.writeheader()
                 w.writerows(rows)
             write_text(path, buf.getvalue())

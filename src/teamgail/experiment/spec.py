@@ -32,6 +32,7 @@ from __future__ import annotations
 import itertools
 import json
 import re
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -40,10 +41,10 @@ from teamgail.errors import TeamGailError
 from teamgail.experiment.config import TrainConfig, from_dict, resolve
 from teamgail.experiment.shared import data_dir
 
-try:
+if sys.version_info >= (3, 11):
     import tomllib
-except ModuleNotFoundError:  # Python 3.10: the same parser as a package
-    import tomli as tomllib  # type: ignore[no-redef]
+else:  # Python 3.10: the same parser as a package
+    import tomli as tomllib
 
 Kind = Literal["train", "expert"]
 TOP_KEYS = ("name", "kind", "description", "seeds", "base", "grid", "variants", "reuse")

@@ -68,7 +68,9 @@ def run_ray(
     seen: set[int] = set()
     bar = SweepProgress(trials, enabled=progress, desc="sweep (ray)")
 
-    class _Progress(tune.Callback):  # runs in the driver: the local bar and sweep.json as results arrive
+    callback_base: Any = tune.Callback  # Ray's lazily imported names are opaque to type checkers
+
+    class _Progress(callback_base):  # runs in the driver: the local bar and sweep.json as results arrive
         def on_trial_result(self, iteration: int, trials: list, trial: Any, result: dict, **info: Any) -> None:
             index = trial.config["index"]
             if index not in seen and "status" in result:

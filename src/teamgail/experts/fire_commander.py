@@ -282,7 +282,7 @@ class FireCommanderExpert(TeamController):
         free[e_idx, own] = False  # [E, N²]
         to_target = np.abs(self.cell_xy[None, None, :, :] - targets[:, :, None, :]).sum(-1)  # [E, A, N²]
         choice = np.where(free[:, None, :], to_target, np.iinfo(np.int64).max).argmin(-1)  # lowest cell on ties
-        goal = np.where(free.any(-1)[:, None, None], self.cell_xy[choice], targets)
+        goal = np.where(np.any(free, axis=-1)[:, None, None], self.cell_xy[choice], targets)
         e_d, a_d = np.nonzero(douse)
         self.belief[e_d, fighters[e_d, a_d, 1], fighters[e_d, a_d, 0]] = 0.0
         return np.where(douse, EXTINGUISH, greedy_step(fighters, goal)).astype(np.int64)

@@ -49,7 +49,7 @@ class PredatorCaptureExpert(PredatorPreyExpert):
         self._infer_freeze(cap)
         pos = self._see(self._check(obs, "predator"))
         actions = np.full((self.num_envs, self.spec.n_agents), STAY, dtype=np.int64)
-        known = self.prey_seen.any(-1)
+        known = np.any(self.prey_seen, axis=-1)
         if known.any():
             actions[known, self._pred] = self._chase(pos[known], known)
             cap_act = self._chase(cap[known], known)

@@ -76,7 +76,7 @@ class PredatorPreyExpert(TeamController):
         """Joint actions int64 [E, P] for observations ``{"predator": [E, P, O]}``."""
         pos = self._see(self._check(obs, "predator"))
         actions = np.full((self.num_envs, self.spec.n_agents), STAY, dtype=np.int64)
-        known = self.prey_seen.any(-1)
+        known = np.any(self.prey_seen, axis=-1)
         if known.any():
             actions[known, self._pred] = self._chase(pos[known], known)
         if not known.all():

@@ -68,7 +68,7 @@ class AttentionComm(nn.Module):
         return self.norm(q + torch.relu(a)).reshape(*lead, *h.shape[-2:])
 
 
-def make_comm(mode: str, n_agents: int, hidden: int, message_dim: int) -> nn.Module:
+def make_comm(mode: str, n_agents: int, hidden: int, message_dim: int) -> NoComm | ConcatComm | AttentionComm:
     """The communication module called ``mode`` (one of COMM_MODES)."""
     if mode == "none":
         return NoComm(hidden)

@@ -13,7 +13,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import NamedTuple
+from functools import partial
+from typing import NamedTuple, cast
 
 import torch
 import torch.nn.functional as F
@@ -159,14 +160,19 @@ class TeamPolicy(nn.Module):
                 c.name: _ClassGroup(
                     c.count,
                     share_within_class,
-                    lambda c=c: _ClassNet(c.obs_dim, hidden, message_dim, head_in, c.n_actions),
+                    partial(_ClassNet, c.obs_dim, hidden, message_dim, head_in, c.n_actions),
                 )
                 for c in spec.classes
             }
         )
         self._slices = [spec.class_slices[c.name] for c in spec.classes]
+        self._names = [c.name for c in spec.classes]
         if generator is not None:
             init_parameters(self, generator)
+
+    def _groups(self) -> list[_ClassGroup]:
+        """The class groups in ``spec.classes`` order (ModuleDict's values are typed as plain Modules)."""
+        return [cast(_ClassGroup, self.groups[name]) for name in self._names]
 
     def initial_state(self, batch: int) -> Tensor:
         """Zero GRU states h [B, N, H]."""
@@ -174,7 +180,7 @@ class TeamPolicy(nn.Module):
 
     def _readout(self, h: Tensor) -> tuple[Tensor, Tensor]:
         """Messages, comm and heads of whole-team states h [..., N, H] -> (logits [..., N, A_max], m [..., N, M])."""
-        groups = list(self.groups.values())
+        groups = self._groups()
         m = torch.cat([g.map(_message, h[..., sl, :]) for g, sl in zip(groups, self._slices)], dim=-2)
         z = self.comm(h, m)
         logits = []
@@ -190,7 +196,7 @@ class TeamPolicy(nn.Module):
         h = h * (~reset).to(h.dtype)[:, None, None]
         new = [
             g.map(_recur, g.map(_encode, obs[name]), h[:, sl])
-            for (name, g), sl in zip(self.groups.items(), self._slices)
+            for name, g, sl in zip(self._names, self._groups(), self._slices)
         ]
         h_new = torch.cat(new, dim=1)
         logits, m = self._readout(h_new)
@@ -202,8 +208,8 @@ class TeamPolicy(nn.Module):
         Equal to L calls of ``step``; the encoders and the readout run once over all L steps
         because only the GRU is sequential.
         """
-        groups = list(self.groups.values())
-        xs = [g.map(_encode, obs_seq[name]) for name, g in self.groups.items()]
+        groups = self._groups()
+        xs = [g.map(_encode, obs_seq[name]) for name, g in zip(self._names, groups)]
         hs = [h0[:, sl] for sl in self._slices]
         keep = (~starts).to(h0.dtype)[:, :, None, None]
         # Skipping the multiply where no segment starts saves ops in eager mode; a compiled graph
