@@ -35,6 +35,7 @@ from teamgail.atomic import write_text
 from teamgail.envs.comm import split_actions
 from teamgail.errors import TeamGailError
 from teamgail.experiment.build import build_env, build_policy
+from teamgail.experiment.config import TrainConfig
 from teamgail.experiment.evaluate import evaluate_policy
 from teamgail.experiment.replay import load_run_policy
 from teamgail.nn.policy import StepOut, TeamPolicy
@@ -63,7 +64,7 @@ def on_target(state: dict[str, np.ndarray], cells: np.ndarray) -> np.ndarray:
 
 
 @torch.no_grad()
-def action_use(policy: TeamPolicy, cfg: object, episodes: int, seed: int, copies: int = 50) -> dict[str, float]:
+def action_use(policy: TeamPolicy, cfg: TrainConfig, episodes: int, seed: int, copies: int = 50) -> dict[str, float]:
     """Play ``episodes`` episodes (each copy its share) and count the blind agents' sixth actions."""
     env = build_env(cfg, min(copies, episodes), seed)
     name = blind_class(env.spec)

@@ -39,6 +39,7 @@ import argparse
 import json
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -48,12 +49,16 @@ from teamgail.data.dataset import Demonstrations
 from teamgail.envs.comm import VOCAB, split_actions
 from teamgail.errors import TeamGailError
 from teamgail.experiment.build import build_env, demo_spec
+from teamgail.experiment.config import TrainConfig
 from teamgail.experiment.evaluate import evaluate_policy
 from teamgail.experiment.replay import load_run_policy
 from teamgail.experiment.run import demonstrations
 from teamgail.experiment.shared import data_dir
 from teamgail.nn.policy import StepOut, TeamPolicy
 from teamgail.spaces import TeamSpec
+
+if TYPE_CHECKING:  # sklearn is imported where the decoder is fitted
+    from sklearn.pipeline import Pipeline
 
 TARGETS = ("prey", "fire")
 """Vision channels that mark what the blind agents must reach (ENVS.md §2–4)."""
@@ -117,7 +122,7 @@ def one_hot(symbols: np.ndarray, vocab: int = VOCAB) -> np.ndarray:
 
 
 @torch.no_grad()
-def rollout_record(policy: TeamPolicy, cfg: object, episodes: int, seed: int, copies: int = 50) -> Record:
+def rollout_record(policy: TeamPolicy, cfg: TrainConfig, episodes: int, seed: int, copies: int = 50) -> Record:
     """Play ``episodes`` fresh episodes with ``policy`` (sampled actions) and record every step's messages."""
     env = build_env(cfg, min(copies, episodes), seed)
     spec = env.spec
@@ -160,9 +165,9 @@ def kmeans_record(demos: Demonstrations, spec: TeamSpec) -> Record:
     final = np.stack([demos.final_obs[m.agent_ids[i]][:, :2] for i in cols], 1)  # [episodes, K, 2]
     xy = np.rint((final + 1) / 2 * (size - 1)).astype(np.float64)  # [episodes, K, 2]
     ends = demos.episode_starts + demos.episode_lengths - 1
-    ok = demos.terminated[ends] & (xy == xy[:, :1]).all((1, 2))  # all predators on one cell: the prey's
+    ok = demos.terminated[ends] & np.all(xy == xy[:, :1], axis=(1, 2))  # all predators on one cell: the prey's
     episode = np.repeat(np.arange(len(demos.episode_starts)), demos.episode_lengths)
-    sighted = np.stack([sees_target(spec, demos.obs[m.agent_ids[i]]) for i in cols], 1).any(1)
+    sighted = np.any(np.stack([sees_target(spec, demos.obs[m.agent_ids[i]]) for i in cols], 1), axis=1)
     seen = np.zeros_like(sighted)
     for start, length in zip(demos.episode_starts, demos.episode_lengths):
         seen[start : start + length] = np.maximum.accumulate(sighted[start : start + length])
@@ -183,7 +188,7 @@ def with_history(features: np.ndarray, episode: np.ndarray, k: int) -> np.ndarra
     return np.concatenate(out, 1)
 
 
-def fit_decoder(x: np.ndarray, xy: np.ndarray, seed: int) -> list[object]:
+def fit_decoder(x: np.ndarray, xy: np.ndarray, seed: int) -> list[Pipeline]:
     """Gradient-boosted regressors of the target's x and y [S, 2] from features ``x`` [S, F] (wide ones: PCA first)."""
     from sklearn.decomposition import PCA
     from sklearn.ensemble import HistGradientBoostingRegressor

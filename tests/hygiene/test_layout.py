@@ -79,3 +79,10 @@ def test_no_pickle_anywhere() -> None:
     for path in MODULES:
         imports = _imports(path)
         assert "pickle" not in imports and "dill" not in imports and "cloudpickle" not in imports, path
+
+
+def test_package_declares_its_types() -> None:
+    """PEP 561: ``py.typed`` ships with the package, so users' type checkers read its annotations."""
+    assert (SRC / "py.typed").is_file()
+    pyproject = (SRC.parents[1] / "pyproject.toml").read_text()
+    assert 'teamgail = ["py.typed"]' in pyproject, "py.typed must be listed as package data to reach the wheel"
