@@ -5,6 +5,7 @@ BIN := $(VENV)/bin
 # CPU build of torch by default; a GPU user can run e.g. `make TORCH_SPEC="torch==2.13.0 --index-url ..." run`.
 TORCH_SPEC ?= torch==2.13.0
 STAMP := $(VENV)/.installed
+LINTED := src tests bench experiments examples
 
 .PHONY: run test lint format bench clean
 
@@ -20,20 +21,17 @@ $(STAMP): $(BIN)/python pyproject.toml
 run: $(STAMP)
 	$(BIN)/teamgail quickstart --out runs/quickstart
 
-test: $(STAMP)
-	$(BIN)/ruff check src tests bench experiments examples
-	$(BIN)/ruff format --check src tests bench experiments examples
-	$(BIN)/mypy
+test: lint
 	$(BIN)/python -m pytest -n 2 tests
 
 lint: $(STAMP)
-	$(BIN)/ruff check src tests bench experiments examples
-	$(BIN)/ruff format --check src tests bench experiments examples
+	$(BIN)/ruff check $(LINTED)
+	$(BIN)/ruff format --check $(LINTED)
 	$(BIN)/mypy
 
 format: $(STAMP)
-	$(BIN)/ruff format src tests bench experiments examples
-	$(BIN)/ruff check --fix src tests bench experiments examples
+	$(BIN)/ruff format $(LINTED)
+	$(BIN)/ruff check --fix $(LINTED)
 
 bench: $(STAMP)
 	$(BIN)/python bench/env_throughput.py

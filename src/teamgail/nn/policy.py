@@ -178,9 +178,8 @@ class TeamPolicy(nn.Module):
         """Zero GRU states h [B, N, H]."""
         return torch.zeros(batch, self.spec.n_agents, self.hidden)
 
-    def _readout(self, h: Tensor) -> tuple[Tensor, Tensor]:
+    def _readout(self, h: Tensor, groups: list[_ClassGroup]) -> tuple[Tensor, Tensor]:
         """Messages, comm and heads of whole-team states h [..., N, H] -> (logits [..., N, A_max], m [..., N, M])."""
-        groups = self._groups()
         m = torch.cat([g.map(_message, h[..., sl, :]) for g, sl in zip(groups, self._slices)], dim=-2)
         z = self.comm(h, m)
         logits = []
@@ -194,12 +193,12 @@ class TeamPolicy(nn.Module):
     def step(self, obs: dict[str, Tensor], h: Tensor, reset: Tensor) -> StepOut:
         """One whole-team step: obs {class: [B, N_c, O_c]}, h [B, N, H], reset bool [B] (h zeroed first)."""
         h = h * (~reset).to(h.dtype)[:, None, None]
+        groups = self._groups()
         new = [
-            g.map(_recur, g.map(_encode, obs[name]), h[:, sl])
-            for name, g, sl in zip(self._names, self._groups(), self._slices)
+            g.map(_recur, g.map(_encode, obs[name]), h[:, sl]) for name, g, sl in zip(self._names, groups, self._slices)
         ]
         h_new = torch.cat(new, dim=1)
-        logits, m = self._readout(h_new)
+        logits, m = self._readout(h_new, groups)
         return StepOut(logits, h_new, m)
 
     def unroll(self, obs_seq: dict[str, Tensor], h0: Tensor, starts: Tensor) -> UnrollOut:
@@ -223,5 +222,5 @@ class TeamPolicy(nn.Module):
                 hs[k] = g.map(_recur, xs[k][t], hk)
                 outs[k].append(hs[k])
         h_seq = torch.cat([torch.stack(o) for o in outs], dim=2)  # [L, B, N, H]
-        logits, m = self._readout(h_seq)
+        logits, m = self._readout(h_seq, groups)
         return UnrollOut(logits, m, torch.cat(hs, dim=1))
