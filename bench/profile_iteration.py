@@ -18,6 +18,8 @@ import cProfile
 import pstats
 import statistics
 import time
+from collections.abc import Callable
+from typing import Any
 
 import torch
 
@@ -40,11 +42,11 @@ def _patch_mode(mode: str) -> None:
     import teamgail.algos.imitation as imitation_mod
     import teamgail.algos.trainer as trainer_mod
 
-    def maybe_compile(fn, enabled):  # type: ignore[no-untyped-def]
+    def maybe_compile(fn: Callable[..., Any], enabled: bool) -> Callable[..., Any]:
         return torch.compile(fn, dynamic=False, mode=mode) if enabled else fn
 
     for mod in (compile_mod, imitation_mod, trainer_mod):
-        mod.maybe_compile = maybe_compile  # type: ignore[assignment]
+        setattr(mod, "maybe_compile", maybe_compile)  # noqa: B010 (mypy refuses to type a module's attribute swap)
 
 
 def _cumulative(stats: pstats.Stats, name: str, path_part: str = "") -> tuple[int, float]:

@@ -22,25 +22,28 @@ import argparse
 import os
 import statistics
 import time
+from collections.abc import Mapping
+from typing import Any
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import torch
 
-from teamgail.algos import PPOConfig, make_learner, train_iteration
+from teamgail.algos import Learner, PPOConfig, make_learner, train_iteration
+from teamgail.envs.base import BatchedEnv
 from teamgail.envs.registry import make_env
 from teamgail.nn import CentralCritic, TeamPolicy
 
 TARGETS = {"easy": 0.35, "medium": 1.5}
 
 
-def _env(preset: str, num_envs: int, seed: int):
+def _env(preset: str, num_envs: int, seed: int) -> BatchedEnv:
     if preset == "easy":
         return make_env("pp-5x5", num_envs, seed)
     return make_env("pcp-10x10", num_envs, seed)
 
 
-def _timed(learner, hooks: dict, iterations: int) -> dict[str, float]:
+def _timed(learner: Learner, hooks: Mapping[str, Any], iterations: int) -> dict[str, float]:
     """Median seconds per iteration (and its parts) after one untimed warm-up (which compiles, if asked)."""
     t0 = time.perf_counter()
     train_iteration(learner, **hooks)
@@ -61,7 +64,7 @@ def measure(preset: str, num_envs: int, iterations: int, seed: int = 0, compile:
     cfg = PPOConfig(rollout_steps=4096, segments_per_minibatch=segs)
     learner = make_learner(env, policy, critic, cfg, seed, compile=compile)
     out = _timed(learner, {}, iterations)
-    out["env_id"] = env.spec.env_id  # type: ignore[assignment]
+    out["env_id"] = env.spec.env_id  # type: ignore[assignment]  # the printed row's label
     return out
 
 

@@ -76,6 +76,9 @@ def main() -> None:
         policy.eval()
         discrete = cfg.comm_channel == "discrete"
         demos = run_demos(cfg, demonstrations(cfg, data_dir(run)))
+        if demos is None:  # an env-reward run without demo_steps has nothing to fit
+            print(f"| {run} | — | not scored: the run has no demonstrations | | |")
+            continue
         acc = fit(policy, demos, discrete, args.batches)
         record = final_eval(run, 1000, compute=False)
         final = "—" if record is None else f"{record['mean_steps']:.2f}"

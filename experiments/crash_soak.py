@@ -250,7 +250,9 @@ def main() -> None:
         ref_sweep = sweep_metrics(work / "ref-sweep" / "soak")
     print("working life of uninterrupted runs (s):", {k: round(v, 2) for k, v in durations.items()}, flush=True)
 
-    train_records, demos_records, sweep_records = [], [], []
+    train_records: list[dict[str, Any]] = []
+    demos_records: list[dict[str, Any]] = []
+    sweep_records: list[dict[str, Any]] = []
     for i in range(args.trials if "train" in parts else 0):
         method, anchor = list(METHODS)[i % 2], ("config", "row")[(i // 2) % 2]
         delay = rng.uniform(0, durations[f"{method} from {anchor}"])
@@ -266,10 +268,10 @@ def main() -> None:
         sweep_records.append(rec)
         print("sweep", rec, flush=True)
 
-    results = {"durations": durations, "train": train_records, "demos": demos_records, "sweep": sweep_records}
-    (work / "soak.json").write_text(json.dumps(results, indent=2))
-    for name, recs in results.items():
-        if name == "durations" or not recs:
+    parts_records = {"train": train_records, "demos": demos_records, "sweep": sweep_records}
+    (work / "soak.json").write_text(json.dumps({"durations": durations, **parts_records}, indent=2))
+    for name, recs in parts_records.items():
+        if not recs:
             continue
         ok = sum(1 for r in recs if r.get("identical") and "error" not in r)
         kills = sum(r["killed"] for r in recs)

@@ -35,10 +35,10 @@ steps without BC, ≤ 1.3× on pcp-10x10 with online BC at 800k."""
 def table(root: Path, specs: list[str] | None, episodes: int) -> str:
     """Markdown: per (spec, variant, env), the seeds' final means and their mean ± standard error."""
     groups: dict[tuple[str, str, str], list[tuple[int, dict]]] = defaultdict(list)
-    for spec in sorted(p for p in root.iterdir() if (p / "sweep.json").exists()):
-        if specs and spec.name not in specs:
+    for spec_dir in sorted(p for p in root.iterdir() if (p / "sweep.json").exists()):
+        if specs and spec_dir.name not in specs:
             continue
-        for run in sorted(spec.glob("*/*/seed*")):
+        for run in sorted(spec_dir.glob("*/*/seed*")):
             if not (run / "trial.json").exists():
                 continue
             record = final_eval(run, episodes)
@@ -46,7 +46,7 @@ def table(root: Path, specs: list[str] | None, episodes: int) -> str:
                 continue
             trial = json.loads((run / "trial.json").read_text())
             env = json.loads((data_dir(run) / "config.json").read_text())["env"]
-            groups[(spec.name, trial["variant"], env)].append((trial["seed"], record))
+            groups[(spec_dir.name, trial["variant"], env)].append((trial["seed"], record))
     lines = [
         f"| spec | variant | env | env steps | final mean steps/episode per seed ({episodes} episodes each) "
         "| mean over seeds ± s.e. | issue-4 target | met |",

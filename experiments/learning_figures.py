@@ -54,19 +54,19 @@ def main() -> None:
         method, env = group.name.split("-", 1)
         if env.startswith("lfd-"):  # nocomm-lfd / comm-lfd
             method, env = f"{method}-lfd", env[4:]
-        runs = sorted(d for d in group.iterdir() if (d / "metrics.csv").exists())
-        if not runs:
+        seed_dirs = sorted(d for d in group.iterdir() if (d / "metrics.csv").exists())
+        if not seed_dirs:
             continue
         levels = {"expert (Table 2)": THESIS_TABLE2[env][0]}
         if env in RANDOM_PLAY:
             levels["random"] = RANDOM_PLAY[env]
-        plot_learning_curves({method: runs}, out / f"{group.name}.png", f"{method} on {env}", levels)
-        done = [json.loads((d / "summary.json").read_text()) for d in runs if (d / "summary.json").exists()]
+        plot_learning_curves({method: seed_dirs}, out / f"{group.name}.png", f"{method} on {env}", levels)
+        done = [json.loads((d / "summary.json").read_text()) for d in seed_dirs if (d / "summary.json").exists()]
         finals = [s["final_eval_mean_steps"] for s in done]
         mean = f"{sum(finals) / len(finals):.2f}" if finals else "—"
         steps = max((s["env_steps"] for s in done), default=0)
         per_seed = ", ".join(f"{f:.2f}" for f in finals)
-        print(f"| {method} | {env} | {len(done)}/{len(runs)} | {steps:,} | {per_seed} | {mean} |")
+        print(f"| {method} | {env} | {len(done)}/{len(seed_dirs)} | {steps:,} | {per_seed} | {mean} |")
 
     print()
     table = sweep_table(root)

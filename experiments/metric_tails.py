@@ -109,7 +109,8 @@ def main() -> None:
         if args.at:
             values = values_at(run, args.columns, args.at)
         elif args.between:
-            values = window_means(run, args.columns, *args.between, weighted=args.weighted)
+            first, last = args.between
+            values = window_means(run, args.columns, first, last, weighted=args.weighted)
         else:
             values = tail_means(run, args.columns, args.last, weighted=args.weighted)
         cells = ["—" if math.isnan(v) else f"{v:.3f}" for v in values.values()]

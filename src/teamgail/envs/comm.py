@@ -16,7 +16,7 @@ public ``reset``/``step`` (user PettingZoo envs), with the same observations and
 from __future__ import annotations
 
 import dataclasses
-from typing import NoReturn
+from typing import TYPE_CHECKING, NoReturn, TypeVar
 
 import numpy as np
 
@@ -24,11 +24,15 @@ from teamgail.envs.base import BatchedEnv, GridFrame, Obs, StepResult
 from teamgail.errors import TeamGailError
 from teamgail.spaces import TeamSpec
 
+if TYPE_CHECKING:
+    import torch
+
 VOCAB = 26
+A = TypeVar("A", np.ndarray, "torch.Tensor")
 
 
-def split_actions(actions: np.ndarray, vocab: int = VOCAB) -> tuple[np.ndarray, np.ndarray]:
-    """Product actions [..., N] -> (env actions [..., N], symbols [..., N])."""
+def split_actions(actions: A, vocab: int = VOCAB) -> tuple[A, A]:
+    """Product actions [..., N] -> (env actions [..., N], symbols [..., N]); numpy arrays or torch tensors."""
     return actions // vocab, actions % vocab
 
 
