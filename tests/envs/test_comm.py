@@ -93,3 +93,15 @@ def test_step_wrapper_equals_the_array_state_wrapper(env_id: str) -> None:
     assert ends > 5  # episode ends (final obs hearing the last symbols, fresh ones silent) were compared
     with pytest.raises(TeamGailError, match="out of range"):
         b.step(np.full((6, a.spec.n_agents), 10**6))
+
+
+def test_split_actions_inverts_the_product_on_arrays_and_tensors() -> None:
+    import torch
+
+    env_a, symbols = np.arange(5).reshape(5, 1) * np.ones((1, 3), dtype=np.int64), np.array([0, 7, VOCAB - 1])
+    product = env_a * VOCAB + symbols  # [5, 3]
+    for joint in (product, torch.from_numpy(product)):
+        got_env, got_sym = split_actions(joint)
+        assert type(got_env) is type(joint)
+        np.testing.assert_array_equal(np.asarray(got_env), env_a)
+        np.testing.assert_array_equal(np.asarray(got_sym), np.broadcast_to(symbols, (5, 3)))
