@@ -30,17 +30,11 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import torch
 
 from teamgail.algos import Learner, PPOConfig, make_learner, train_iteration
-from teamgail.envs.base import BatchedEnv
 from teamgail.envs.registry import make_env
 from teamgail.nn import CentralCritic, TeamPolicy
 
 TARGETS = {"easy": 0.35, "medium": 1.5}
-
-
-def _env(preset: str, num_envs: int, seed: int) -> BatchedEnv:
-    if preset == "easy":
-        return make_env("pp-5x5", num_envs, seed)
-    return make_env("pcp-10x10", num_envs, seed)
+PRESET_ENVS = {"easy": "pp-5x5", "medium": "pcp-10x10"}
 
 
 def _timed(learner: Learner, hooks: Mapping[str, Any], iterations: int) -> dict[str, float]:
@@ -56,16 +50,14 @@ def _timed(learner: Learner, hooks: Mapping[str, Any], iterations: int) -> dict[
 
 def measure(preset: str, num_envs: int, iterations: int, seed: int = 0, compile: bool = False) -> dict[str, float]:
     """Median seconds per iteration (and its collect/update parts) over ``iterations`` timed iterations."""
-    env = _env(preset, num_envs, seed)
+    env = make_env(PRESET_ENVS[preset], num_envs, seed)
     hidden, comm, segs = (64, "concat", 8) if preset == "easy" else (256, "attention", 32)
     gen = torch.Generator().manual_seed(seed)
     policy = TeamPolicy(env.spec, hidden, comm, generator=gen)
     critic = CentralCritic(env.spec, hidden, generator=gen)
     cfg = PPOConfig(rollout_steps=4096, segments_per_minibatch=segs)
     learner = make_learner(env, policy, critic, cfg, seed, compile=compile)
-    out = _timed(learner, {}, iterations)
-    out["env_id"] = env.spec.env_id  # type: ignore[assignment]  # the printed row's label
-    return out
+    return _timed(learner, {}, iterations)
 
 
 def measure_ours(preset: str, num_envs: int, iterations: int, seed: int = 0, compile: bool = False) -> dict[str, float]:
@@ -74,14 +66,12 @@ def measure_ours(preset: str, num_envs: int, iterations: int, seed: int = 0, com
     from teamgail.experiment.build import build_run
     from teamgail.experiment.config import TrainConfig, resolve
 
-    env_id = "pp-5x5" if preset == "easy" else "pcp-10x10"
+    env_id = PRESET_ENVS[preset]
     cfg = resolve(TrainConfig(env=env_id, method="ours", num_envs=num_envs, seed=seed, compile=compile))
     demos = collect_demonstrations(env_id, cfg.imitation.demo_steps, seed)
     learner, imitation = build_run(cfg, demos)
     assert imitation is not None
-    out = _timed(learner, imitation.hooks(), iterations)
-    out["env_id"] = env_id  # type: ignore[assignment]
-    return out
+    return _timed(learner, imitation.hooks(), iterations)
 
 
 def calibrate() -> tuple[float, float]:
@@ -100,7 +90,7 @@ def calibrate() -> tuple[float, float]:
 
 def learn(seconds: float, num_envs: int, seed: int = 0) -> None:
     """Train the easy preset with the env reward for about ``seconds``; print steps per episode as it goes."""
-    env = make_env("pp-5x5", num_envs, seed)
+    env = make_env(PRESET_ENVS["easy"], num_envs, seed)
     gen = torch.Generator().manual_seed(seed)
     policy = TeamPolicy(env.spec, 64, "concat", generator=gen)
     critic = CentralCritic(env.spec, 64, generator=gen)
@@ -146,7 +136,7 @@ def main() -> None:
         r = fn(preset, args.num_envs, args.iterations, compile=args.compile)
         target = f"≤ {TARGETS[preset]}" if args.method == "rl" else "(rl targets only)"
         print(
-            f"| {preset} | {r['env_id']} | {args.num_envs} | {'yes' if args.compile else 'no'} "
+            f"| {preset} | {PRESET_ENVS[preset]} | {args.num_envs} | {'yes' if args.compile else 'no'} "
             f"| {r['time_iteration']:.3f} | {r['time_collect']:.3f} | {r['time_update']:.3f} | {r['warmup']:.1f} "
             f"| {target} |"
         )
