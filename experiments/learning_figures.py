@@ -28,7 +28,8 @@ SWEEP_FIGURES: dict[str, tuple[list[str], list[str], list[str]]] = {
     # Figs. 4-6: their default arms stand on fig2's / fig3's runs of the same config (spec `reuse`).
     "fig4": (["fig4"], [], []),
     "fig5": (["fig5"], [], []),
-    "fig5-disc-lr-1e-3": (["disc-lr"], ["fc-5x5"], ["disc-lr-1e-3", "no-reconstruction-1e-3"]),  # where fc-5x5 learns
+    # where fc-5x5 learns; pcp-5x5 at the same rate for comparison
+    "fig5-disc-lr-1e-3": (["disc-lr"], ["fc-5x5", "pcp-5x5"], ["disc-lr-1e-3", "no-reconstruction-1e-3"]),
     "fig6": (["fig6"], [], []),
     # fig4's `mixed` is the 1e-5 arm of the same config (no BC, 200 iterations)
     "disc-lr-10x10": (["disc-lr-10x10", "fig4"], ["pcp-10x10", "fc-10x10"], ["disc-lr-1e-3", "mixed"]),
