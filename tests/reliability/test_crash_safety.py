@@ -4,7 +4,8 @@ Three processes run together: an uninterrupted `teamgail train` in a fresh inter
 reference; this test process then repeats the run, so determinism is checked across two
 processes), and two children forked from this process (no 2-3 s interpreter start) that run the
 CLI in process: a `train` SIGKILLed at a random moment after its k-th iteration and a `demos`
-SIGKILLed while it writes its file. experiments/crash_soak.py repeats the kills 20 times each, on
+SIGKILLed while it writes its file (held open mid-write, so the kill lands there however fast the
+machine writes). experiments/crash_soak.py repeats the kills 20 times each, on
 fresh interpreters, at random moments of the whole process lifetime.
 """
 
@@ -17,6 +18,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +26,7 @@ import pytest
 import torch
 from reliability_helpers import TINY_FLAGS, assert_one_line_error, check_run_files, metric_values, run_cli
 
+from teamgail.data import dataset as dataset_mod
 from teamgail.data.dataset import load_demonstrations
 from teamgail.experiment import run as run_mod
 from teamgail.experiment.config import load_config
@@ -40,8 +43,11 @@ def _spawn(root: Path, name: str, *args: str) -> subprocess.Popen[bytes]:
     return subprocess.Popen([sys.executable, "-m", "teamgail.cli", *args], stdout=out, stderr=subprocess.STDOUT)
 
 
-def _fork_cli(log: Path, *argv: str) -> int:
-    """Fork a child that runs ``teamgail ARGV`` in process (torch already imported) and exits; returns its pid."""
+def _fork_cli(log: Path, *argv: str, setup: Callable[[], None] | None = None) -> int:
+    """Fork a child that runs ``teamgail ARGV`` in process (torch already imported) and exits; returns its pid.
+
+    ``setup`` runs in the child first (a patch there leaves this process untouched).
+    """
     pid = os.fork()
     if pid == 0:  # child: never return into pytest
         code = 1
@@ -49,6 +55,8 @@ def _fork_cli(log: Path, *argv: str) -> int:
             fd = os.open(log, os.O_WRONLY | os.O_CREAT | os.O_TRUNC)
             os.dup2(fd, 1)
             os.dup2(fd, 2)
+            if setup is not None:
+                setup()
             code = 0 if run_cli(*argv).rc == 0 else 1
         finally:
             os._exit(code)
@@ -76,6 +84,21 @@ class _Child:
         while self.poll() is None and time.monotonic() < deadline:
             time.sleep(0.01)
         return self.returncode
+
+
+def _stall_demo_writes() -> None:
+    """Hold the HDF5 temp file open, its datasets written but the file not closed, for 120 s.
+
+    Without it the kill races the write: on an idle fast machine the 3000-step file was written and
+    renamed before the 1 ms poll saw its temp file (exit 0, killed_running False).
+    """
+    write = dataset_mod._write
+
+    def stalled(f: Any, d: Any) -> None:
+        write(f, d)
+        time.sleep(120)
+
+    dataset_mod._write = stalled
 
 
 def _kill_when(proc: _Child, ready: Any, delay: float, log: dict[str, Any]) -> None:
@@ -106,14 +129,14 @@ def crashed(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     }
     procs["killed"] = _Child(_fork_cli(root / "killed.out", "train", *FLAGS, "--out", str(root / "killed")))
     demos = ("demos", "pp-5x5", "--out", str(root / "d.h5"), "--steps", str(DEMO_STEPS))
-    procs["demos"] = _Child(_fork_cli(root / "demos.out", *demos))
+    procs["demos"] = _Child(_fork_cli(root / "demos.out", *demos, setup=_stall_demo_writes))
     logs: dict[str, dict[str, Any]] = {"killed": {"k": k, "delay": delay}, "demos": {}}
     killers = [
         threading.Thread(
             target=_kill_when,
             args=(procs["killed"], lambda: _rows(root / "killed" / "metrics.csv") >= k, delay, logs["killed"]),
         ),
-        # the moment the atomic temp file appears, i.e. in the middle of writing the HDF5 file
+        # the moment the atomic temp file appears: the child is then writing or holding open the HDF5 file
         threading.Thread(
             target=_kill_when, args=(procs["demos"], lambda: any(root.glob(".d.h5.*.tmp")), 0.0, logs["demos"])
         ),
