@@ -55,8 +55,11 @@ def run_dir_path(run_dir: Path) -> None:
         raise TeamGailError(f"run directory {run_dir} is a file, not a directory.")
 
 
-def saved_config_only(cfg: TrainConfig, flag: str) -> None:
-    """``train --resume/--config`` run a saved config: any run option given beside it would be lost, so refuse it."""
+def saved_config_only(cfg: TrainConfig, flag: str, allowed: tuple[str, ...] = ()) -> None:
+    """``train --resume/--config`` run a saved config: any run option given beside it would be lost, so refuse it.
+
+    ``allowed``: options that apply beside the saved config (``iterations`` with --resume raises the budget).
+    """
     from teamgail.experiment.config import TrainConfig, to_dict
 
     def flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -66,10 +69,13 @@ def saved_config_only(cfg: TrainConfig, flag: str) -> None:
         return out
 
     given, default = flat(to_dict(dataclasses.replace(cfg, compile=False))), flat(to_dict(TrainConfig()))
-    changed = [k for k, v in given.items() if v != default[k]]
+    changed = [k for k, v in given.items() if v != default[k] and k not in allowed]
     if changed:
         option = "--" + changed[0].replace("_", "-")
-        raise TeamGailError(f"{flag} runs the saved config, so {option} would be ignored; drop it (--compile applies).")
+        also = "".join(f", --{a}" for a in allowed)
+        raise TeamGailError(
+            f"{flag} runs the saved config, so {option} would be ignored; drop it (--compile{also} apply)."
+        )
 
 
 def _parse_error_hook(event: object) -> None:

@@ -193,7 +193,8 @@ def train(
     Args:
         cfg: The run's configuration.
         out: Run directory (default runs/ENV-METHOD-seedSEED).
-        resume: Continue the killed run in this directory from its last checkpoint (with --compile at most).
+        resume: Continue the killed (or finished) run in this directory from its last checkpoint (with --compile,
+            and --iterations N to raise its budget to N iterations).
         config: Start a fresh run from a saved config.json (with --out and --compile at most).
         progress: Show a progress bar.
     """
@@ -202,9 +203,10 @@ def train(
     if resume is not None and (config is not None or out is not None):
         raise TeamGailError("--resume continues the run in its own directory as saved; drop --config and --out.")
     if resume is not None or config is not None:
-        saved_config_only(cfg, "--resume" if resume is not None else "--config")
+        saved_config_only(cfg, *(("--resume", ("iterations",)) if resume is not None else ("--config",)))
     if resume is not None:
-        summary = run.resume(resume, progress=progress, compile=True if cfg.compile else None)
+        compile = True if cfg.compile else None
+        summary = run.resume(resume, progress=progress, compile=compile, iterations=cfg.iterations)
     elif config is not None:
         summary = run.run_config(config, run_dir=out, progress=progress, compile=cfg.compile)
     else:

@@ -68,7 +68,9 @@ def test_resume_and_config_take_compile_and_refuse_options_they_would_ignore(
     from teamgail.experiment import run
 
     calls: list[tuple[str, bool | None]] = []
-    monkeypatch.setattr(run, "resume", lambda d, progress, compile: calls.append(("resume", compile)) or {})
+    monkeypatch.setattr(
+        run, "resume", lambda d, progress, compile, iterations: calls.append(("resume", compile)) or {}
+    )
     monkeypatch.setattr(
         run, "run_config", lambda p, run_dir, progress, compile: calls.append(("config", compile)) or {}
     )
@@ -79,7 +81,7 @@ def test_resume_and_config_take_compile_and_refuse_options_they_would_ignore(
     for argv, option in (
         (["--resume", str(tmp_path), "--ppo.lr", "0.01"], "--ppo.lr"),
         (["--config", "c.json", "--imitation.disc-lr", "0.1"], "--imitation.disc-lr"),
-        (["--resume", str(tmp_path), "--iterations", "3"], "--iterations"),
+        (["--config", "c.json", "--iterations", "3"], "--iterations"),
         (["--resume", str(tmp_path), "--out", str(tmp_path / "o")], "--out"),
         (["--resume", str(tmp_path), "--config", "c.json"], "--config"),
     ):

@@ -50,7 +50,8 @@ def test_best_pt_holds_the_policy_of_the_lowest_evaluation(tmp_path: Path, scrip
     best = _best(tmp_path / "r")
     assert best["kind"] == "best" and best["iteration"] == 5 and best["eval_mean_steps"] == 9.0
     assert best["env_steps"] == 5 * CFG.ppo.rollout_steps
-    assert set(best) == {"format", "version", "kind", "iteration", "env_steps", "eval_mean_steps", "policy"}
+    keys = {"format", "version", "kind", "iteration", "env_steps", "eval_mean_steps", "eval_mean_return", "policy"}
+    assert set(best) == keys
     first = next(iter(best["policy"].values()))
     assert torch.equal(first, scripted_evals[5]) and not torch.equal(first, scripted_evals[6])
     assert summary["best_eval_mean_steps"] == 9.0 and summary["best_eval_iteration"] == 5
@@ -145,3 +146,36 @@ def test_a_checkpoint_whose_best_policy_does_not_fit_is_refused(
     save_checkpoint(path, state)
     with pytest.raises(CheckpointError, match="best policy does not match"):
         run_mod.resume(tmp_path / "r")
+
+
+RETURNS = [-5.0, -1.0, -3.0, 2.0, -4.0, 0.0]
+"""Scripted team returns beside EVALS: the highest, 2.0, is at iteration 4 (fewest steps: 9.0 at 5)."""
+
+
+def test_best_metric_return_keeps_the_highest_team_return(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    def fake_evaluate(cfg: Any, learner: Any, it: int) -> dict[str, float]:
+        steps = {"eval_mean_steps": EVALS[it - 1], "eval_std_steps": 0.0, "eval_success_rate": 1.0}
+        return {**steps, "eval_mean_return": RETURNS[it - 1]}
+
+    monkeypatch.setattr(run_mod, "evaluate", fake_evaluate)
+    summary = run_mod.train(dataclasses.replace(CFG, best_metric="return"), run_dir=tmp_path / "r")
+    best = _best(tmp_path / "r")
+    assert best["iteration"] == 4 and best["eval_mean_return"] == 2.0 and best["eval_mean_steps"] == 12.5
+    assert summary["best_metric"] == "return" and summary["best_eval_iteration"] == 4
+    assert summary["best_eval_mean_return"] == 2.0 and summary["final_eval_mean_return"] == 0.0
+    summary = run_mod.train(CFG, run_dir=tmp_path / "s")  # the thesis envs' default: fewest steps
+    assert summary["best_metric"] == "steps" and _best(tmp_path / "s")["iteration"] == 5
+
+
+def test_best_metric_auto_is_steps_on_thesis_envs_and_return_on_user_envs() -> None:
+    from teamgail.experiment.config import resolve
+
+    assert resolve(TrainConfig(env="pp-5x5")).best_metric == "steps"
+    assert resolve(TrainConfig(env="examples.speaker_listener:make_env")).best_metric == "return"
+    assert resolve(TrainConfig(env="examples.speaker_listener:make_env", best_metric="steps")).best_metric == "steps"
+
+
+def test_real_evaluations_log_the_team_return(tmp_path: Path) -> None:
+    run_mod.train(TINY, run_dir=tmp_path / "r")
+    rows = run_mod.MetricsFile.read(tmp_path / "r" / "metrics.csv")
+    assert all(math.isfinite(float(r["eval_mean_return"])) for r in rows)  # eval_every 1: every row evaluated

@@ -87,3 +87,23 @@ def test_evaluate_expert_counts_and_progress(capsys: pytest.CaptureFixture[str])
     assert (stats.lengths >= 1).all() and (stats.lengths <= 20).all()
     again = evaluate_expert("pp-5x5", 30, seed=0, num_envs=64)
     np.testing.assert_array_equal(stats.lengths, again.lengths)
+
+
+class StepCountRewardEnv(CoinLengthEnv):
+    """CoinLengthEnv whose one agent earns the step number t at each step, so an episode of L steps returns L(L+1)/2."""
+
+    def _transition(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        _, terminated = super()._transition(actions)
+        return self.state["t"][:, None].astype(np.float32), terminated
+
+
+@pytest.mark.parametrize("num_envs", [1, 5])
+def test_returns_are_each_episodes_own_reward_sum(num_envs: int) -> None:
+    env = StepCountRewardEnv(num_envs, long=6)
+    stats = run_episodes(env, RandomController(env.spec, num_envs, np.random.default_rng(0)), 40, seed=2)
+    expected = stats.lengths * (stats.lengths + 1) / 2  # no reward leaks across episodes or copies
+    assert stats.returns.shape == (40, 1)
+    np.testing.assert_allclose(stats.returns[:, 0], expected)
+    np.testing.assert_allclose(stats.team_return, expected)
+    assert stats.mean_return == pytest.approx(expected.mean())
+    np.testing.assert_allclose(stats.agent_returns, [expected.mean()])

@@ -17,6 +17,7 @@ from teamgail.envs.comm import VOCAB, comm_spec, with_discrete_comm
 from teamgail.envs.registry import make_env
 from teamgail.errors import TeamGailError
 from teamgail.experiment.config import TrainConfig
+from teamgail.experiment.device import check_device
 from teamgail.nn.critic import CentralCritic
 from teamgail.nn.policy import TeamPolicy
 from teamgail.nn.reverse import make_reverse
@@ -96,9 +97,7 @@ def build_run(cfg: TrainConfig, demos: Demonstrations | None = None) -> tuple[Le
 
 
 def _learner_and_reverse(cfg: TrainConfig) -> tuple[Learner, nn.Module | None]:
-    if cfg.device != "cpu":
-        # The rollout and PPO code keep tensors on the CPU; a GPU path is not implemented yet.
-        raise TeamGailError(f"device {cfg.device!r} is not supported yet; use --device cpu.")
+    check_device(cfg.device)
     torch.set_num_threads(cfg.torch_threads)
     env = build_env(cfg, cfg.num_envs, cfg.seed)
     gen = torch.Generator().manual_seed(cfg.seed)

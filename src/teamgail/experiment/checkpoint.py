@@ -81,7 +81,7 @@ def restore_learner(learner: Learner, state: dict[str, Any]) -> None:
         raise CheckpointError(f"checkpoint does not match this run's config ({_brief(err)}).") from None
 
 
-def best_state(learner: Learner, eval_mean_steps: float) -> dict[str, Any]:
+def best_state(learner: Learner, eval_mean_steps: float, eval_mean_return: float = math.nan) -> dict[str, Any]:
     """``best.pt``: the policy alone at its best logged evaluation, with where and how well it scored.
 
     Policy weights only (no critic, optimiser or generators): it is for evaluating and rendering,
@@ -95,6 +95,7 @@ def best_state(learner: Learner, eval_mean_steps: float) -> dict[str, Any]:
         "iteration": learner.iteration,
         "env_steps": learner.env_steps,
         "eval_mean_steps": float(eval_mean_steps),
+        "eval_mean_return": float(eval_mean_return),
         # copies, not the live tensors: the run keeps this state in memory until its next checkpoint
         "policy": {k: v.detach().clone() for k, v in learner.policy.state_dict().items()},
     }

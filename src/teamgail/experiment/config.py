@@ -15,8 +15,9 @@ from pathlib import Path
 from typing import Any, Literal, cast, get_args
 
 from teamgail.algos.ppo import PPOConfig
-from teamgail.envs.registry import check_env_id
+from teamgail.envs.registry import check_env_id, is_user_env
 from teamgail.errors import TeamGailError
+from teamgail.experiment.device import check_device
 
 Method = Literal["rl", "ours", "nocomm-lfd", "comm-lfd", "control"]
 CommMode = Literal["none", "concat", "attention"]
@@ -134,6 +135,10 @@ class TrainConfig:
     """Episodes per evaluation (the thesis metric: mean steps per episode)."""
     eval_greedy: bool = False
     """Evaluate with the most likely actions instead of sampled ones."""
+    best_metric: Literal["auto", "steps", "return"] = "auto"
+    """What picks best.pt: fewest steps per episode, or the highest team return (the env's own reward summed over
+    agents and steps). auto: steps on the thesis settings (episodes end when the task is done), return on your own
+    envs (on a fixed horizon every episode has the same length)."""
     checkpoint_every: int = 10
     """Write a checkpoint every K iterations (and after the last)."""
     device: Literal["cpu", "cuda"] = "cpu"
@@ -198,6 +203,7 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
     imitation = _resolve_imitation(cfg, p, b)
     out = dataclasses.replace(
         cfg,
+        best_metric=cfg.best_metric if cfg.best_metric != "auto" else ("return" if is_user_env(cfg.env) else "steps"),
         preset=cfg.difficulty,
         iterations=cfg.iterations or p.iterations,
         model=model,
@@ -253,6 +259,7 @@ def validate(cfg: TrainConfig) -> None:
     for name in ("adam_eps", "value_coef", "entropy_coef"):
         if getattr(cfg.ppo, name) < 0:
             raise TeamGailError(f"ppo.{name} must be ≥ 0, got {getattr(cfg.ppo, name)}.")
+    check_device(cfg.device)  # at resolve(): before a run directory is written
     if not 0 <= cfg.seed < 2**32:  # numpy refuses negative seeds, torch those of 2**64 and more
         raise TeamGailError(f"seed must be an integer in [0, 2**32), got {cfg.seed}.")
     if cfg.comm_channel == "discrete" and cfg.method not in ("rl", "comm-lfd"):
@@ -263,6 +270,11 @@ def validate(cfg: TrainConfig) -> None:
         raise TeamGailError("imitation.absorbing shapes a discriminator's reward; method 'rl' uses the env's reward.")
     if cfg.imitation.absorbing and not cfg.ppo.gamma < 1:
         raise TeamGailError(f"imitation.absorbing needs ppo.gamma < 1 (s_a loops for ever), got {cfg.ppo.gamma}.")
+    if cfg.method == "rl" and cfg.demos is not None and not cfg.uses_demos:
+        raise TeamGailError(
+            "method 'rl' learns from the env's reward and would ignore --demos; add --imitation.bc online "
+            "(or pretrain) to clone them as well, or drop --demos."
+        )
     if cfg.method != "rl" or cfg.uses_demos:
         _validate_imitation(cfg)
     steps = cfg.ppo.rollout_steps // cfg.num_envs

@@ -6,7 +6,7 @@ Run directory::
     metrics.csv        one row per iteration; eval_* columns filled at evaluation iterations
     tb/                TensorBoard events
     checkpoint.pt      the latest checkpoint (atomic; loaded with weights_only=True)
-    best.pt            the policy at its best (fewest steps per episode) logged evaluation so far
+    best.pt            the policy at its best logged evaluation so far (by best_metric: steps or team return)
     summary.json       written when the run finishes
     demos-*.h5         imitation methods without --demos: the expert's demonstrations, generated once
     pretrain.json      bc pretrain: the mean BC loss of each offline epoch
@@ -39,6 +39,7 @@ from teamgail.algos.trainer import Learner, train_iteration
 from teamgail.atomic import write_text
 from teamgail.data.dataset import Demonstrations, load_demonstrations, save_demonstrations
 from teamgail.errors import TeamGailError
+from teamgail.experiment.best import best_eval_row, restore_best_file, score
 from teamgail.experiment.build import build_env, build_run, demo_spec
 from teamgail.experiment.checkpoint import (
     best_state,
@@ -52,9 +53,10 @@ from teamgail.experiment.config import TrainConfig, load_config, resolve, to_dic
 from teamgail.experiment.evaluate import evaluate_policy
 from teamgail.experiment.health import HealthMonitor, NumericalError
 from teamgail.experiment.lock import run_lock
+from teamgail.experiment.preflight import check_fresh_run
 
 TIMING_PREFIX = "time_"
-EVAL_KEYS = ("eval_mean_steps", "eval_std_steps", "eval_success_rate")
+EVAL_KEYS = ("eval_mean_steps", "eval_std_steps", "eval_success_rate", "eval_mean_return")
 
 
 class RunWriteError(TeamGailError):
@@ -78,9 +80,7 @@ def train(
     run_dir = Path(run_dir) if run_dir is not None else default_run_dir(cfg)
     if (run_dir / "config.json").exists():
         raise TeamGailError(f"run directory {run_dir} already holds a run; resume it with --resume or pick --out.")
-    if cfg.demos is not None:  # a bad file fails here, before any run directory is written
-        load_demonstrations(cfg.demos, demo_spec(cfg))
-        cfg = dataclasses.replace(cfg, demos=str(Path(cfg.demos).resolve()))  # resumable from any directory
+    cfg = check_fresh_run(cfg)  # every refusal before the run directory is written
     _make_dir(run_dir)
     with run_lock(run_dir):
         if (run_dir / "config.json").exists():  # another process started this run meanwhile
@@ -93,10 +93,13 @@ def train(
         return _run(cfg, run_dir, learner, imitation, progress)
 
 
-def resume(run_dir: Path, progress: bool = False, compile: bool | None = None) -> dict[str, Any]:
-    """Continue a killed run from its last checkpoint (or from scratch if it died before the first).
+def resume(
+    run_dir: Path, progress: bool = False, compile: bool | None = None, iterations: int | None = None
+) -> dict[str, Any]:
+    """Continue a killed (or finished) run from its last checkpoint (or from scratch if it died before the first).
 
-    ``compile`` overrides the saved config's (how the run executes, not what it computes).
+    ``compile`` overrides the saved config's (how the run executes, not what it computes). ``iterations``
+    raises the run's budget (saved in its config.json); it may not fall below the iterations already run.
     """
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
@@ -108,12 +111,25 @@ def resume(run_dir: Path, progress: bool = False, compile: bool | None = None) -
                 f"{run_dir} holds no run (no config.json); start it with `teamgail train --out {run_dir}`."
             )
         _remove_stale_temporaries(run_dir)
-        cfg = resolve(load_config(run_dir / "config.json"))
+        saved = load_config(run_dir / "config.json")
+        cfg = resolve(saved)
         if compile is not None:
             cfg = dataclasses.replace(cfg, compile=compile)
         checkpoint = run_dir / "checkpoint.pt"
         state = load_checkpoint(checkpoint) if checkpoint.exists() else None
+        done = int(state["iteration"]) if state is not None else 0
+        if iterations is not None and iterations < 1:
+            raise TeamGailError(f"--iterations must be a positive integer, got {iterations}.")
+        if iterations is not None and iterations < done:
+            raise TeamGailError(f"--iterations {iterations} is below the {done} iterations {run_dir} has already run.")
         learner, imitation = setup_run(cfg, run_dir, state)
+        if iterations is not None and iterations != cfg.iterations:  # the new budget, once nothing refused it
+            cfg = dataclasses.replace(cfg, iterations=iterations)
+            text = json.dumps(to_dict(dataclasses.replace(saved, iterations=iterations)), indent=2) + "\n"
+            try:
+                write_text(run_dir / "config.json", text)
+            except OSError as err:
+                raise _write_error(run_dir, err) from None
         if state is not None and not learner.env.restorable:
             print(
                 f"note: {cfg.env} cannot save its simulator state, so the resumed run restarts the episodes that "
@@ -234,13 +250,14 @@ def _loop(
     metrics = MetricsFile(run_dir / "metrics.csv", keep_until=start)
     writer = SummaryWriter(str(run_dir / "tb"), purge_step=start + 1)
     bar = tqdm(total=cfg.iterations, initial=start, disable=not progress, desc=f"{cfg.env} {cfg.method}", unit="it")
-    t0, last_eval = time.perf_counter(), float("nan")
+    t0, last_eval, metric = time.perf_counter(), float("nan"), cfg.best_metric
     if best_record is not None:  # a resume: best.pt must be the kept iterations' best, not the dropped ones'
-        _restore_best_file(run_dir / "best.pt", best_record)
-        best = float(best_record["eval_mean_steps"])
+        restore_best_file(run_dir / "best.pt", best_record)
+        best = score(best_record, metric)
     else:  # a fresh run, or a checkpoint from before best records were kept in it
-        kept_best = _best_eval_row(MetricsFile.read(run_dir / "metrics.csv"))  # a resume repeats the rest
-        best = float(kept_best["eval_mean_steps"]) if kept_best else math.inf
+        kept_best = best_eval_row(MetricsFile.read(run_dir / "metrics.csv"), metric)  # a resume repeats the rest
+        best = score(kept_best, metric) if kept_best else math.inf
+    best = math.inf if math.isnan(best) else best  # a record from before this metric was logged
     hooks: Hooks = {} if imitation is None else imitation.hooks()
     health, saved = HealthMonitor(), start
     modules: dict[str, nn.Module | None] = {"policy": learner.policy, "critic": learner.critic}
@@ -260,10 +277,10 @@ def _loop(
             if it % cfg.eval_every == 0 or it == cfg.iterations:
                 stats.update(evaluate(cfg, learner, it))
                 last_eval = stats["eval_mean_steps"]
-                if last_eval < best:  # strictly: the earliest of equal evaluations is kept; NaN never wins
-                    best_record = best_state(learner, last_eval)
+                if score(stats, metric) < best:  # strictly: the earliest of equal evaluations is kept; NaN never wins
+                    best_record = best_state(learner, last_eval, stats.get("eval_mean_return", math.nan))
                     save_checkpoint(run_dir / "best.pt", best_record)
-                    best = last_eval
+                    best = score(stats, metric)
             metrics.append(stats)
             for k, v in stats.items():
                 if k != "iteration" and math.isfinite(v):
@@ -283,34 +300,17 @@ def _loop(
     return summary
 
 
-def _restore_best_file(path: Path, best_record: dict[str, Any]) -> None:
-    """Rewrite ``best.pt`` from the checkpoint's record unless it already holds that iteration's policy.
-
-    On the built-in envs a resume repeats the dropped iterations exactly, so a best.pt they wrote would
-    come back anyway; a user env restarts its episodes (docs/custom_env.md), and without this the
-    dropped trajectory's best.pt would outlive a resumed run that never reaches it again.
-    """
-    try:
-        if int(load_checkpoint(path)["iteration"]) == best_record["iteration"]:
-            return
-    except (TeamGailError, KeyError, TypeError, ValueError):  # missing, damaged or not a best.pt: write it again
-        pass
-    save_checkpoint(path, best_record)
-
-
-def _best_eval_row(rows: list[dict[str, str]]) -> dict[str, str]:
-    """The row of the lowest logged ``eval_mean_steps`` (the first of equal minima; NaN skipped; {} if none)."""
-    evals = [r for r in rows if r.get("eval_mean_steps") not in (None, "")]
-    finite = [r for r in evals if not math.isnan(float(r["eval_mean_steps"]))]
-    return min(finite, key=lambda r: float(r["eval_mean_steps"]), default={})
-
-
 def evaluate(cfg: TrainConfig, learner: Learner, iteration: int) -> dict[str, float]:
     """Evaluate on fresh copies seeded from (seed, iteration), so training's generators are untouched."""
     eval_seed = 1_000_003 * (cfg.seed + 1) + iteration
     env = build_env(cfg, min(cfg.eval_episodes, 100), eval_seed)
     stats = evaluate_policy(learner.policy, env, cfg.eval_episodes, eval_seed, greedy=cfg.eval_greedy)
-    return {"eval_mean_steps": stats.mean, "eval_std_steps": stats.std, "eval_success_rate": stats.success_rate}
+    return {
+        "eval_mean_steps": stats.mean,
+        "eval_std_steps": stats.std,
+        "eval_success_rate": stats.success_rate,
+        "eval_mean_return": stats.mean_return,
+    }
 
 
 def summarize_run(cfg: TrainConfig, run_dir: Path, wall: float) -> dict[str, Any]:
@@ -319,7 +319,7 @@ def summarize_run(cfg: TrainConfig, run_dir: Path, wall: float) -> dict[str, Any
     evals = [r for r in rows if r.get("eval_mean_steps") not in (None, "")]
     last = rows[-1] if rows else {}
     final = evals[-1] if evals else {}
-    best = _best_eval_row(rows)
+    best = best_eval_row(rows, cfg.best_metric)
     return {
         "env": cfg.env,
         "method": cfg.method,
@@ -328,7 +328,10 @@ def summarize_run(cfg: TrainConfig, run_dir: Path, wall: float) -> dict[str, Any
         "env_steps": int(float(last.get("env_steps", 0))),
         "final_eval_mean_steps": float(final.get("eval_mean_steps", "nan")),
         "final_eval_success_rate": float(final.get("eval_success_rate", "nan")),
+        "final_eval_mean_return": float(final.get("eval_mean_return") or "nan"),
+        "best_metric": cfg.best_metric,
         "best_eval_mean_steps": float(best.get("eval_mean_steps", "nan")),
+        "best_eval_mean_return": float(best.get("eval_mean_return") or "nan"),
         "best_eval_iteration": int(float(best.get("iteration", 0))),
         "wall_seconds_last_session": wall,
         "run_dir": str(run_dir),

@@ -1,8 +1,8 @@
-"""Run a team controller over batched copies for a fixed number of episodes and summarise the episode lengths."""
+"""Run a team controller over batched copies for a fixed number of episodes and summarise lengths and returns."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -20,6 +20,8 @@ class EpisodeStats:
     """int64 [M]: steps per episode (the thesis' metric, capped episodes included)."""
     success: np.ndarray
     """bool [M]: whether each episode terminated rather than being truncated at the horizon."""
+    returns: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    """float64 [M, N]: each agent's undiscounted sum of the env's own reward over each episode (canonical order)."""
 
     @property
     def episodes(self) -> int:
@@ -42,6 +44,21 @@ class EpisodeStats:
         if self.episodes < 2:
             return float("nan")
         return float(self.lengths.std(ddof=1) / np.sqrt(self.episodes))
+
+    @property
+    def team_return(self) -> np.ndarray:
+        """float64 [M]: each episode's team return, the sum of its agents' returns."""
+        return self.returns.sum(axis=1) if self.returns.size else np.full(self.episodes, np.nan)
+
+    @property
+    def mean_return(self) -> float:
+        """Mean team return per episode (NaN when no returns were recorded)."""
+        return float(self.team_return.mean())
+
+    @property
+    def agent_returns(self) -> np.ndarray:
+        """float64 [N]: each agent's mean return per episode."""
+        return self.returns.mean(axis=0)
 
     @property
     def success_rate(self) -> float:
@@ -78,6 +95,8 @@ def run_episodes(
     done_count = np.zeros(env.num_envs, dtype=np.int64)
     lengths: list[np.ndarray] = []
     success: list[np.ndarray] = []
+    returns: list[np.ndarray] = []
+    running = np.zeros((env.num_envs, env.spec.n_agents))  # each copy's return so far in its episode
     bar = None
     if progress:
         from tqdm import tqdm
@@ -89,15 +108,20 @@ def run_episodes(
         res = env.step(controller.act(obs))
         controller.reset(res.done_idx)
         obs = res.obs
+        running += res.reward
         keep = done_count[res.done_idx] < quota[res.done_idx]
         done_count[res.done_idx] += 1
         lengths.append(res.episode_length[keep])
         success.append(res.success[keep])
+        returns.append(running[res.done_idx][keep])
+        running[res.done_idx] = 0.0
         if bar is not None:
             bar.update(int(keep.sum()))
     if bar is not None:
         bar.close()
-    return EpisodeStats(np.concatenate(lengths).astype(np.int64), np.concatenate(success).astype(bool))
+    return EpisodeStats(
+        np.concatenate(lengths).astype(np.int64), np.concatenate(success).astype(bool), np.concatenate(returns)
+    )
 
 
 def evaluate_expert(env_id: str, episodes: int, seed: int, num_envs: int = 64, progress: bool = False) -> EpisodeStats:

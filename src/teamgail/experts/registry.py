@@ -34,10 +34,18 @@ THESIS_TABLE2: dict[str, tuple[float, float]] = {
 
 
 def _family(env_id: str) -> tuple[str, str]:
-    prefix = env_id.split("-", 1)[0]
-    if prefix not in FAMILIES:
-        raise TeamGailError(f"no expert for env id {env_id!r}; known ids: {', '.join(expert_names())}.")
-    return FAMILIES[prefix]
+    if not has_expert(env_id):
+        check_env_id(env_id)  # an id that is not an env at all is named as such
+        raise TeamGailError(
+            f"{env_id} has no built-in expert (those of {', '.join(expert_names())} are built in); pass --expert "
+            "package.module:name naming your TeamController or team function, or train with --demos FILE.h5."
+        )
+    return FAMILIES[env_id.split("-", 1)[0]]
+
+
+def has_expert(env_id: str) -> bool:
+    """Whether ``env_id`` is a thesis setting with a built-in expert heuristic."""
+    return env_id in expert_names()
 
 
 def expert_names() -> tuple[str, ...]:

@@ -1,0 +1,38 @@
+"""The checks a fresh run makes before it writes anything: a refused run leaves no directory, config or demo cache."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+from teamgail.data.dataset import load_demonstrations
+from teamgail.errors import TeamGailError
+from teamgail.experiment.build import build_env, demo_spec
+from teamgail.experiment.config import TrainConfig
+from teamgail.experiment.device import check_device
+
+
+def check_fresh_run(cfg: TrainConfig) -> TrainConfig:
+    """``cfg`` (resolved) with its demos path made absolute, once every refusal a run can meet up front has passed.
+
+    Checked: the device, the demonstration file against the env, that the env builds (a user env's
+    factory runs and its spaces are ones the networks take), and that an expert exists to generate
+    demonstrations when they are needed and no file is given.
+    """
+    check_device(cfg.device)
+    if cfg.demos is not None:  # a bad file fails here, before any run directory is written
+        load_demonstrations(cfg.demos, demo_spec(cfg))
+        cfg = dataclasses.replace(cfg, demos=str(Path(cfg.demos).resolve()))  # resumable from any directory
+    env = build_env(cfg, 1, cfg.seed)
+    close = getattr(env, "close", None)
+    if close is not None:
+        close()
+    if cfg.uses_demos and cfg.demos is None:
+        from teamgail.experts.registry import has_expert
+
+        if not has_expert(cfg.env):
+            raise TeamGailError(
+                f"{cfg.env} has no built-in expert to generate demonstrations from; record them with "
+                f"`teamgail demos {cfg.env} --expert package.module:name --out FILE.h5` and pass --demos FILE.h5."
+            )
+    return cfg
