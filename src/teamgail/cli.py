@@ -16,7 +16,7 @@ from typing import Annotated, Literal
 import tyro
 
 from teamgail.arguments import check_seed as _check_seed
-from teamgail.arguments import one_line_parse_errors, saved_config_only
+from teamgail.arguments import one_line_parse_errors, saved_config_only, user_error_line
 from teamgail.arguments import positive as _positive
 from teamgail.arguments import run_dir_path as _run_dir
 from teamgail.arguments import writable as _writable
@@ -27,26 +27,31 @@ from teamgail.experiment.config import TrainConfig
 EnvId = Annotated[str, tyro.conf.Positional, tyro.conf.arg(metavar="ENV_ID")]
 
 
-def expert(env_id: EnvId, episodes: int = 2000, seed: int = 0, num_envs: int = 64) -> None:
+def expert(env_id: EnvId, episodes: int = 2000, seed: int = 0, num_envs: int = 64, expert: str | None = None) -> None:
     """Evaluate an env's expert heuristic and print mean ± std episode length beside the thesis' Table 2.
 
     Args:
-        env_id: Registered environment id, e.g. pcp-5x5 (see `teamgail envs`).
+        env_id: Env id, e.g. pcp-5x5 (see `teamgail envs`), or package.module:factory for your own env.
         episodes: Number of episodes to evaluate.
         seed: Seed of the environments and the expert.
         num_envs: Copies stepped together.
+        expert: package.module:name of your expert: a TeamController subclass or a team function obs -> actions
+            (default: the thesis heuristic of the env). Importing it runs that module's code.
     """
     from teamgail.experts.evaluate import evaluate_expert
-    from teamgail.experts.registry import THESIS_TABLE2
+    from teamgail.experts.registry import THESIS_TABLE2, expert_factory
 
     _positive(episodes=episodes, num_envs=num_envs)
     _check_seed(seed)
-    stats = evaluate_expert(env_id, episodes, seed, num_envs=num_envs, progress=True)
-    mean, std = THESIS_TABLE2[env_id]
+    factory = expert_factory(env_id, expert)
+    stats = evaluate_expert(env_id, episodes, seed, num_envs=num_envs, progress=True, factory=factory)
     print(
-        f"{env_id}: expert {stats.mean:.3f} ± {stats.std:.3f} over {len(stats.lengths)} episodes (sem {stats.sem:.3f})"
+        f"{env_id}: expert {stats.mean:.3f} ± {stats.std:.3f} over {len(stats.lengths)} episodes (sem {stats.sem:.3f}),"
+        f" team return {stats.mean_return:.3f}"
     )
-    print(f"{env_id}: thesis Table 2 {mean:.3f} ± {std:.3f}; mean off by {100 * (stats.mean / mean - 1):+.1f}%")
+    if expert is None and env_id in THESIS_TABLE2:
+        mean, std = THESIS_TABLE2[env_id]
+        print(f"{env_id}: thesis Table 2 {mean:.3f} ± {std:.3f}; mean off by {100 * (stats.mean / mean - 1):+.1f}%")
 
 
 def demos(
@@ -91,6 +96,9 @@ def demos(
     else:
         from teamgail.envs.registry import is_user_env
 
+        from teamgail.envs.registry import check_env_id
+
+        check_env_id(env_id)  # an id that is no env at all says so, not that it lacks an expert
         factory = None
         if expert is None and is_user_env(env_id):
             raise TeamGailError(
@@ -121,6 +129,33 @@ def inspect(file: Annotated[Path, tyro.conf.Positional]) -> None:
     print(summarize(load_demonstrations(file)))
 
 
+def play(
+    env_id: EnvId,
+    out: Path,
+    agent: str = "all",
+    teammates: str = "expert",
+    port: int = 8000,
+    host: str = "127.0.0.1",
+    seed: int | None = None,
+    view: Literal["team", "agent"] = "team",
+) -> None:
+    """Record human demonstrations in the browser: serve a local page where people play the team (docs/play.md).
+
+    Args:
+        env_id: One of the grid settings, e.g. pcp-5x5.
+        out: Dataset file; each finished episode is appended atomically (created if missing).
+        agent: The agent people play (e.g. capture_0), or all: one key per agent each step, in turn.
+        teammates: Who plays the other agents: expert (the heuristic), random, or a run directory (its policy).
+        port: Port of the page (0: any free one).
+        host: Address to listen on; the default serves this machine only.
+        seed: Seed of the episodes and teammates (default: a fresh one, recorded with the episodes).
+        view: team (the team's joint view beside the agent's own) or agent (only what the played agent observes).
+    """
+    from teamgail.play.command import run_play
+
+    run_play(env_id, out, agent, teammates, port, host, seed, view)
+
+
 def gif(
     env_id: EnvId,
     out: Path,
@@ -128,23 +163,25 @@ def gif(
     seed: int = 0,
     fps: int = 4,
     force: bool = False,
+    expert: str | None = None,
 ) -> None:
     """Write an animated GIF of one episode played by the expert (or a random team).
 
     Args:
-        env_id: Registered environment id.
+        env_id: Env id, or package.module:factory for your own env.
         out: Output .gif file.
-        team: Who plays: the env's expert heuristic or uniformly random actions.
+        team: Who plays: the env's expert heuristic (or --expert's) or uniformly random actions.
         seed: Episode seed.
         fps: Frames per second.
         force: Overwrite an existing output file.
+        expert: package.module:name of your expert (a TeamController subclass or a team function obs -> actions).
     """
     from teamgail.showcase import expert_gif
 
     _positive(fps=fps)
     _check_seed(seed)
     _writable(out, force)
-    n = expert_gif(env_id, out, team=team, seed=seed, fps=fps)
+    n = expert_gif(env_id, out, team=team, seed=seed, fps=fps, expert=expert)
     print(f"wrote {out}: {n} frames")
 
 
@@ -221,7 +258,7 @@ def evaluate(
     greedy: bool = False,
     checkpoint: Literal["latest", "best"] = "latest",
 ) -> None:
-    """Evaluate a run's latest (or best) checkpoint: mean steps per episode (the thesis metric) and success rate.
+    """Evaluate a run's latest (or best) checkpoint: steps per episode (the thesis metric), success, env return.
 
     Args:
         run_dir: A run directory written by `teamgail train`.
@@ -230,14 +267,12 @@ def evaluate(
         greedy: Most likely actions instead of sampled ones.
         checkpoint: latest (checkpoint.pt, as training left it) or best (best.pt, its best logged evaluation's).
     """
-    from teamgail.experiment.replay import evaluate_run
+    from teamgail.experiment.replay import evaluation_summary
 
     _positive(episodes=episodes)
     _check_seed(seed)
     _run_dir(run_dir)
-    stats = evaluate_run(run_dir, episodes, seed, greedy, checkpoint)
-    line = f"{stats.mean:.3f} ± {stats.std:.3f} steps per episode, success {stats.success_rate:.1%}"
-    print(f"{run_dir} ({checkpoint}): {line}")
+    print(f"{run_dir} ({checkpoint}): {evaluation_summary(run_dir, episodes, seed, greedy, checkpoint)}")
 
 
 def render(
@@ -346,6 +381,7 @@ COMMANDS: dict[str, Callable[..., None]] = {
     "expert": expert,
     "demos": demos,
     "inspect": inspect,
+    "play": play,
     "gif": gif,
     "quickstart": quickstart,
     "sweep": sweep,
@@ -358,8 +394,10 @@ def main(argv: list[str] | None = None) -> None:
     try:
         with one_line_parse_errors():
             tyro.extras.subcommand_cli_from_dict(COMMANDS, prog="teamgail", args=argv, description=__doc__)
-    except TeamGailError as err:
-        message = " ".join(str(err).split())  # one line, even when it quotes a multi-line library message
+    except (TeamGailError, OSError) as err:
+        message = user_error_line(err)  # one line, even when it quotes a multi-line library message
+        if message is None:
+            raise
         print(f"teamgail: error: {message}", file=sys.stderr)
         raise SystemExit(2) from None
     except KeyboardInterrupt:

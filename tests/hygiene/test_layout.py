@@ -24,6 +24,7 @@ LAYERS = {
     "experiment": 4,
     "analysis": 5,  # DESIGN: experiment ← cli, analysis (analysis reads run files and shared-data paths)
     "showcase": 5,  # the quickstart runs experiments and draws their curves
+    "play": 5,  # `teamgail play` serves teams built from experts and trained runs
     "cli": 5,
 }
 

@@ -24,6 +24,7 @@ from teamgail.data.demonstrations import (
     require,
     validate_demonstrations,
 )
+from teamgail.data.sources import EpisodeSources
 from teamgail.errors import TeamGailError
 from teamgail.spaces import TeamSpec
 
@@ -97,6 +98,10 @@ def _write(f: h5py.File, d: Demonstrations) -> None:
         g = agents.create_group(a)
         for name in ("obs", "actions", "rewards", "final_obs"):
             g.create_dataset(name, data=getattr(d, name)[a], **_COMPRESSION)
+    if d.sources is not None:  # optional (docs/datasets.md): who played each episode
+        f.attrs["sources"] = json.dumps(list(d.sources.records))
+        ep.create_dataset("source", data=d.sources.index, **_COMPRESSION)
+        ep.create_dataset("recorded", data=d.sources.recorded, **_COMPRESSION)
 
 
 def load_demonstrations(path: str | os.PathLike[str], spec: TeamSpec | None = None) -> Demonstrations:
@@ -193,6 +198,7 @@ def _read(f: h5py.File, p: Path) -> Demonstrations:
         for name, d in per_agent.items():
             d[a] = _dataset(g, name, budget)
     return Demonstrations(
+        sources=_read_sources(f, ep, budget),
         episode_starts=_dataset(ep, "starts", budget),
         episode_lengths=_dataset(ep, "lengths", budget),
         terminated=flags["terminated"].astype(bool),
@@ -200,6 +206,18 @@ def _read(f: h5py.File, p: Path) -> Demonstrations:
         meta=meta,
         **per_agent,
     )
+
+
+def _read_sources(f: h5py.File, ep: h5py.Group, budget: int) -> EpisodeSources | None:
+    """The optional per-episode provenance (absent in files written before it existed)."""
+    if "sources" not in f.attrs:
+        return None
+    try:
+        records = json.loads(_plain_str(f.attrs.get("sources"), "sources"))
+    except ValueError:
+        raise DatasetError("attribute sources is not valid JSON.") from None
+    require(isinstance(records, list), "attribute sources must be a JSON list.")
+    return EpisodeSources(tuple(records), _dataset(ep, "source", budget), _dataset(ep, "recorded", budget))
 
 
 def _member(parent: h5py.Group, name: str) -> Any:

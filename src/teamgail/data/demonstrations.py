@@ -5,13 +5,16 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from teamgail import __version__
 from teamgail.errors import TeamGailError
 from teamgail.spaces import TeamSpec
+
+if TYPE_CHECKING:
+    from teamgail.data.sources import EpisodeSources
 
 SCHEMA_VERSION = 1
 """Version of the on-disk layout (docs/datasets.md); bumped on any incompatible change."""
@@ -135,6 +138,8 @@ class Demonstrations:
     """``{agent_id: float32 [K, O_i]}``: the observation after each episode's last step."""
     meta: DemoMeta
     """Provenance and team layout."""
+    sources: EpisodeSources | None = None
+    """Who played each episode (optional; None: every episode came from ``meta.expert``)."""
 
     def __post_init__(self) -> None:
         ids = self.meta.agent_ids
@@ -202,7 +207,8 @@ class Demonstrations:
         for name in ("obs", "actions", "rewards", "final_obs"):
             a, b = getattr(self, name), getattr(other, name)
             same = same and list(a) == list(b) and all(_same(a[k], b[k]) for k in a)
-        return bool(same)
+        sources = other.sources is None if self.sources is None else self.sources.equals(other.sources)
+        return bool(same and sources)
 
 
 def _same(a: np.ndarray, b: np.ndarray) -> bool:
@@ -246,6 +252,10 @@ def _check_arrays(d: Demonstrations) -> None:
         act = _array(d.actions[a], f"actions of {a}", np.int64, (T,))
         bad = np.flatnonzero((act < 0) | (act >= n))
         require(bad.size == 0, f"agent {a} has action {act[bad[0]] if bad.size else 0} outside [0, {n}).")
+    if d.sources is not None:
+        from teamgail.data.sources import check_sources  # lazy: sources.py builds on this module
+
+        check_sources(d.sources, K)
 
 
 def _no_steps(mask: np.ndarray, message: str) -> None:

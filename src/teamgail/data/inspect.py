@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from teamgail.data.dataset import Demonstrations
+from teamgail.data.sources import default_sources, describe
 
 
 def summarize(demos: Demonstrations) -> str:
@@ -33,4 +34,22 @@ def summarize(demos: Demonstrations) -> str:
             f"  {a:<{width}}  class {m.agent_classes[i]:<{cls_width}}  obs {m.obs_dims[i]:>4}  "
             f"actions {m.n_actions[i]}  mean return {returns[i]:+.3f}"
         )
-    return "\n".join(lines)
+    return "\n".join(lines + sources_lines(demos))
+
+
+def sources_lines(demos: Demonstrations) -> list[str]:
+    """Episodes by source (human or heuristic), each with its count, steps, length and success rate."""
+    s = default_sources(demos)
+    lines = ["sources:"]
+    for source in dict.fromkeys(str(r["source"]) for r in s.records):
+        ids = [i for i, r in enumerate(s.records) if r["source"] == source]
+        mask = np.isin(s.index, ids)
+        lengths = demos.episode_lengths[mask].astype(np.float64)
+        lines.append(
+            f"  {source}: {int(mask.sum())} episodes, {int(lengths.sum())} steps, length {lengths.mean():.2f} ± "
+            f"{lengths.std():.2f}, success rate {demos.success[mask].mean():.3f}"
+        )
+        for i in ids:
+            n = int((s.index == i).sum())
+            lines.append(f"    {n:>5} × {describe(s.records[i])}")
+    return lines

@@ -1,0 +1,65 @@
+"""Several demonstration datasets of one team as one: concatenation (with provenance) and loading many files."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from teamgail.data.dataset import DatasetError, Demonstrations, load_demonstrations
+from teamgail.data.sources import merge_sources
+from teamgail.spaces import TeamSpec
+
+
+def concat_demonstrations(parts: Sequence[Demonstrations]) -> Demonstrations:
+    """The episodes of ``parts`` in order, with each episode's source kept; the first part's metadata leads.
+
+    Every part must hold the same team in the same env (id, agents, spaces and env config). The merged
+    ``meta.expert`` lists the parts' controllers joined by ``+`` (e.g. ``human+pcp-heuristic``).
+    """
+    if not parts:
+        raise DatasetError("no demonstrations were given.")
+    first = parts[0].meta
+    layout = ("env_id", "agent_ids", "agent_classes", "obs_dims", "n_actions", "env_config")
+    for d in parts[1:]:
+        for name in layout:
+            if getattr(d.meta, name) != getattr(first, name):
+                raise DatasetError(
+                    f"datasets of different teams cannot be mixed: {name} is {getattr(d.meta, name)!r}, "
+                    f"not {getattr(first, name)!r}."
+                )
+    if len(parts) == 1 and parts[0].sources is not None:
+        return parts[0]
+    experts = list(dict.fromkeys(d.meta.expert for d in parts))
+    lengths = np.concatenate([d.episode_lengths for d in parts])
+    per_agent = {
+        name: {a: np.concatenate([getattr(d, name)[a] for d in parts]) for a in first.agent_ids}
+        for name in ("obs", "actions", "rewards", "final_obs")
+    }
+    return Demonstrations(
+        episode_starts=np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64),
+        episode_lengths=lengths,
+        terminated=np.concatenate([d.terminated for d in parts]),
+        truncated=np.concatenate([d.truncated for d in parts]),
+        meta=dataclasses.replace(first, expert="+".join(experts)),
+        sources=merge_sources(parts),
+        **per_agent,
+    )
+
+
+def load_demo_files(paths: str | os.PathLike[str] | Sequence[str | os.PathLike[str]], spec: TeamSpec) -> Demonstrations:
+    """Load and validate one file or several against ``spec``; several are concatenated (``--demos a.h5 b.h5``)."""
+    if isinstance(paths, (str, os.PathLike)):
+        return load_demonstrations(paths, spec)
+    if not paths:
+        raise DatasetError("--demos names no file.")
+    loaded = [load_demonstrations(p, spec) for p in paths]
+    return loaded[0] if len(loaded) == 1 else concat_demonstrations(loaded)
+
+
+def absolute_paths(paths: str | Sequence[str]) -> tuple[str, ...]:
+    """``paths`` as absolute path strings (a run stays resumable from any directory)."""
+    return tuple(str(Path(p).resolve()) for p in ((paths,) if isinstance(paths, str) else paths))
