@@ -104,7 +104,7 @@ def test_ids_of_user_envs_reach_every_command_with_one_line_errors(tmp_path: Pat
         (["demos", env, "--out", "d.h5"], "has no built-in expert"),
         (
             ["demos", "nowhere_pkg:make", "--out", "d.h5", "--expert", "examples.speaker_listener:expert_actions"],
-            "cannot import",
+            "No module named 'nowhere_pkg'",
         ),
         (["demos", env, "--out", "d.h5", "--from-arrays", "missing.npz"], "does not exist"),
         (["demos", env, "--out", "d.h5", "--expert", "examples.speaker_listener:MOVES"], "TeamController"),

@@ -4,16 +4,20 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import errno
 import os
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from teamgail.atomic import NAME_MAX
 from teamgail.errors import TeamGailError
 
 if TYPE_CHECKING:
     from teamgail.experiment.config import TrainConfig
 
 SEED_LIMIT = 2**32
+PATH_MAX = 4096
+"""Bytes of a whole path on Linux (a file name's limit is ``atomic.NAME_MAX``)."""
 
 
 def positive(**values: int) -> None:
@@ -76,6 +80,23 @@ def saved_config_only(cfg: TrainConfig, flag: str, allowed: tuple[str, ...] = ()
         raise TeamGailError(
             f"{flag} runs the saved config, so {option} would be ignored; drop it (--compile{also} apply)."
         )
+
+
+def user_error_line(err: BaseException) -> str | None:
+    """The one line a user error prints: a TeamGailError's sentence, or a path too long for the file system.
+
+    None for any other error (a bug, which keeps its traceback).
+    """
+    if isinstance(err, TeamGailError):
+        return " ".join(str(err).split())
+    if isinstance(err, OSError) and err.errno == errno.ENAMETOOLONG:
+        name = os.fsdecode(err.filename) if err.filename is not None else "a path"
+        shown = name if len(name) <= 60 else f"{name[:40]}…{name[-15:]}"
+        return (
+            f"file name too long: {shown} ({len(os.fsencode(name))} bytes); each name in a path may have at most "
+            f"{NAME_MAX} bytes and the whole path fewer than {PATH_MAX}: shorten it."
+        )
+    return None
 
 
 def _parse_error_hook(event: object) -> None:

@@ -94,9 +94,7 @@ def demos(
             raise TeamGailError("--from-arrays converts recorded data; drop --expert and --max-steps.")
         data = load_arrays_npz(from_arrays, env_id)
     else:
-        from teamgail.envs.registry import is_user_env
-
-        from teamgail.envs.registry import check_env_id
+        from teamgail.envs.registry import check_env_id, is_user_env
 
         check_env_id(env_id)  # an id that is no env at all says so, not that it lacks an expert
         factory = None

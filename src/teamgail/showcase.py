@@ -17,15 +17,19 @@ from teamgail.envs.registry import make_env
 QUICKSTART_ENV = "pcp-5x5"
 
 
-def expert_gif(env_id: str, out: Path, team: str = "expert", seed: int = 0, fps: int = 4) -> int:
-    """Write a GIF of one episode of ``env_id`` played by the expert (or a random team); returns the frame count."""
+def expert_gif(
+    env_id: str, out: Path, team: str = "expert", seed: int = 0, fps: int = 4, expert: str | None = None
+) -> int:
+    """Write a GIF of one episode of ``env_id`` played by the expert (``expert``: yours, ``package.module:name``)
+    or a random team; returns the frame count."""
     from teamgail.envs.render import record_episode, render_rgb, write_gif
     from teamgail.experts.base import RandomController
-    from teamgail.experts.registry import make_expert
+    from teamgail.experts.registry import expert_factory
 
+    factory = expert_factory(env_id, expert) if team == "expert" else None  # refused before the env is built
     env = make_env(env_id, num_envs=1, seed=seed)
     rng = np.random.default_rng(seed)
-    ctrl = make_expert(env_id, 1, rng) if team == "expert" else RandomController(env.spec, 1, rng)
+    ctrl = factory(env.spec, 1, rng) if factory is not None else RandomController(env.spec, 1, rng)
     frames = record_episode(env, ctrl, seed=seed)
     write_gif([render_rgb(f, cell=48) for f in frames], out, fps=fps)
     return len(frames)

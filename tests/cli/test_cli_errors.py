@@ -68,9 +68,7 @@ def test_resume_and_config_take_compile_and_refuse_options_they_would_ignore(
     from teamgail.experiment import run
 
     calls: list[tuple[str, bool | None]] = []
-    monkeypatch.setattr(
-        run, "resume", lambda d, progress, compile, iterations: calls.append(("resume", compile)) or {}
-    )
+    monkeypatch.setattr(run, "resume", lambda d, progress, compile, iterations: calls.append(("resume", compile)) or {})
     monkeypatch.setattr(
         run, "run_config", lambda p, run_dir, progress, compile: calls.append(("config", compile)) or {}
     )
@@ -104,3 +102,12 @@ def test_python_dash_m_teamgail_is_the_cli() -> None:
         ),
         "unknown env id",
     )
+
+
+def test_demos_writes_a_legal_long_file_name(tmp_path: Path) -> None:
+    """A 251-character name is legal (255 is the limit), so its temporary must not be longer than allowed."""
+    from teamgail.cli import main
+
+    out = tmp_path / ("d" * 248 + ".h5")
+    main(["demos", "pp-5x5", "--steps", "20", "--num-envs", "2", "--out", str(out)])
+    assert sorted(p.name for p in tmp_path.iterdir()) == [out.name]

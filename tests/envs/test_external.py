@@ -16,6 +16,7 @@ from pettingzoo.test import parallel_api_test, parallel_seed_test
 
 from teamgail.envs.external import ExternalEnv, class_of
 from teamgail.envs.external_copies import flattener
+from teamgail.envs.external_team import MAX_OBS_FEATURES
 from teamgail.envs.registry import (
     check_env_id,
     env_config,
@@ -128,6 +129,25 @@ def test_unsupported_action_spaces_are_named(act_space: spaces.Space, match: str
     with pytest.raises(TeamGailError, match=match) as err:
         ExternalEnv(lambda: Toy(act_space=act_space))
     assert "Discrete action spaces" in str(err.value)  # says what is supported
+
+
+@pytest.mark.parametrize(
+    ("obs_space", "match"),
+    [
+        (spaces.Box(0, 255, (280, 480, 3), np.uint8), "observes an image"),
+        (spaces.Box(0, 255, (8, 8), np.uint8), "observes an image"),
+        (spaces.Box(-1, 1, (MAX_OBS_FEATURES + 1,), np.float32), "at most 4,096"),
+        (spaces.Dict({"a": spaces.Box(-1, 1, (4000,)), "b": spaces.Discrete(100)}), "4,100 floats"),
+    ],
+)
+def test_observations_the_networks_cannot_take_are_refused_at_once(obs_space: spaces.Space, match: str) -> None:
+    bad = Toy(names=("a_0",))
+    bad._obs["a_0"] = obs_space
+    with pytest.raises(TeamGailError, match=match):
+        ExternalEnv(lambda: bad)
+    ok = Toy(names=("a_0",))
+    ok._obs["a_0"] = spaces.Box(-1, 1, (MAX_OBS_FEATURES,), np.float32)  # the limit itself is fine
+    assert ExternalEnv(lambda: ok).spec.classes[0].obs_dim == MAX_OBS_FEATURES
 
 
 def test_missing_horizon_is_asked_for() -> None:
@@ -292,7 +312,7 @@ def test_register_env_names_a_factory_with_options() -> None:
 @pytest.mark.parametrize(
     ("env_id", "match"),
     [
-        ("no_such_pkg.mod:make_env", "cannot import 'no_such_pkg.mod'"),
+        ("no_such_pkg.mod:make_env", r"^No module named 'no_such_pkg' \(importing 'no_such_pkg.mod'"),
         ("examples.speaker_listener:nope", "has no attribute 'nope'"),
         ("examples.speaker_listener:MOVES", "not an env factory"),
         ("./my_env.py:make", "must look like"),
@@ -302,6 +322,13 @@ def test_register_env_names_a_factory_with_options() -> None:
 def test_bad_env_ids_get_one_clear_sentence(env_id: str, match: str) -> None:
     with pytest.raises(TeamGailError, match=match):
         check_env_id(env_id)
+
+
+def test_a_missing_dependency_of_a_user_module_is_named_first(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    (tmp_path / "needs_dep_env.py").write_text("import not_installed_dep_xyz\n\ndef make():\n    pass\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    with pytest.raises(TeamGailError, match=r"^No module named 'not_installed_dep_xyz' \(importing 'needs_dep_env'"):
+        check_env_id("needs_dep_env:make")
 
 
 def test_import_object_reaches_dotted_attributes() -> None:

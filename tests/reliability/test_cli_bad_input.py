@@ -95,6 +95,10 @@ FIG2 = str(Path(__file__).resolve().parents[2] / "experiments" / "fig2.toml")
 TRAIN = ["train", "--env", "pp-5x5", "--iterations", "1", "--num-envs", "16", "--ppo.rollout-steps", "256"]
 TRAIN += ["--no-progress", "--out", "{w}/newrun"]
 
+USER_ENV = "examples.speaker_listener:make_env"
+LONG = "g" * 256  # one name past NAME_MAX
+DEEP = "/".join(["d" * 200] * 21)  # every name legal, the path past PATH_MAX
+
 # (argv with {w} for the workspace, words the one error line must contain)
 CASES: list[tuple[list[str], list[str]]] = [
     (["envs", "extra"], ["unrecognized", "extra"]),
@@ -193,6 +197,22 @@ CASES: list[tuple[list[str], list[str]]] = [
     (["plot", "{w}/missing"], ["missing", "does not exist"]),
     (["plot"], ["results directory"]),
     (["plot", "{w}/dir", "{w}/dir"], ["--out"]),
+    # every refusal of train comes before its run directory, config.json or demo cache is written
+    ([*TRAIN, "--device", "cuda"], ["'cuda'", "--device cpu"]),
+    ([*TRAIN, "--method", "rl", "--demos", "{w}/pp.h5"], ["ignore --demos", "--imitation.bc"]),
+    ([*TRAIN, "--env", USER_ENV, "--method", "ours"], ["no built-in expert", "--demos"]),
+    ([*TRAIN, "--env", "no_such_pkg_xyz:make", "--method", "ours"], ["No module named 'no_such_pkg_xyz'"]),
+    (["train", "--resume", "{w}/run", "--iterations", "0"], ["--iterations", "positive"]),
+    (["expert", USER_ENV, "--episodes", "5"], ["no built-in expert", "--expert"]),
+    (["gif", USER_ENV, "--out", "{w}/x.gif"], ["no built-in expert", "--expert"]),
+    (["demos", "pp-7x7", "--out", "{w}/new.h5"], ["unknown env id", "pp-7x7"]),
+    # names past the file system's limits: one line, exit 2
+    (["gif", "pp-5x5", "--out", "{w}/" + LONG + ".gif"], ["file name too long"]),
+    (["demos", "pp-5x5", "--out", "{w}/" + LONG + ".h5"], ["file name too long"]),
+    (["eval", "{w}/" + LONG], ["file name too long"]),
+    (["render", "{w}/run", "--out", "{w}/" + LONG + ".gif"], ["file name too long"]),
+    ([*TRAIN, "--out", "{w}/" + LONG], ["file name too long"]),
+    (["inspect", "{w}/" + DEEP], ["file name too long"]),
 ]
 
 

@@ -2,7 +2,8 @@
 
 What is supported: a fixed team (every agent lives from ``reset`` to the episode's end), Discrete
 actions, and observations made of Box, Discrete, MultiBinary, MultiDiscrete, Dict and Tuple
-spaces. Observations are flattened with ``gymnasium.spaces.flatten`` and cast to float32: Dict
+spaces, at most ``MAX_OBS_FEATURES`` floats per agent once flattened, and no images (uint8 Box of
+two or more axes). Observations are flattened with ``gymnasium.spaces.flatten`` and cast to float32: Dict
 entries in the space's key order (sorted by gymnasium unless built from an OrderedDict), Box
 values C-order, Discrete one-hot (MultiDiscrete: one one-hot per entry), MultiBinary as is.
 
@@ -35,6 +36,9 @@ SUPPORTED = (
     "MultiBinary, MultiDiscrete, Dict and Tuple spaces, and a fixed team (no agent appears or leaves mid-episode)"
 )
 _OBS_SPACES = (spaces.Box, spaces.Discrete, spaces.MultiBinary, spaces.MultiDiscrete)
+MAX_OBS_FEATURES = 4096
+"""Most floats an agent's flattened observation may have: the networks are MLP/GRU layers over flat vectors, and a
+rollout stores every step's observations (a 280×480×3 image, 403,200 floats, would need 13 GB per rollout)."""
 _SUFFIX = re.compile(r"^(.+)_(\d+)$")
 
 
@@ -78,6 +82,20 @@ def _check_obs_space(agent: str, space: Any) -> None:
             _check_obs_space(agent, sub)
     elif not isinstance(space, _OBS_SPACES):
         raise TeamGailError(f"agent {agent!r} has an unsupported observation space {space}; {SUPPORTED}.")
+    elif isinstance(space, spaces.Box) and len(space.shape) >= 2 and space.dtype == np.uint8:
+        raise TeamGailError(
+            f"agent {agent!r} observes an image (Box {space.shape} uint8); teamgail's networks take flat feature "
+            "vectors, not pixels: wrap the env so that it observes features (positions, distances) instead."
+        )
+
+
+def _check_obs_size(agent: str, space: Any) -> None:
+    n = int(spaces.flatdim(space))
+    if n > MAX_OBS_FEATURES:
+        raise TeamGailError(
+            f"agent {agent!r} observes {n:,} floats once flattened; the networks take at most {MAX_OBS_FEATURES:,} "
+            "per agent: wrap the env so that it observes a smaller feature vector."
+        )
 
 
 def _check_action_space(agent: str, space: Any) -> None:
@@ -109,6 +127,7 @@ def infer_team(env: Any, env_id: str, max_steps: int | None = None, classes: Map
         obs_space, act_space = env.observation_space(group[0]), env.action_space(group[0])
         for a in group:
             _check_obs_space(a, env.observation_space(a))
+            _check_obs_size(a, env.observation_space(a))
             _check_action_space(a, env.action_space(a))
             if env.observation_space(a) != obs_space or env.action_space(a) != act_space:
                 raise TeamGailError(

@@ -208,9 +208,9 @@ def import_object(path: str, what: str = "import path") -> Any:
     module_name, attr = path.split(":")
     try:
         module = _import(module_name)
-    except ModuleNotFoundError as e:
+    except ImportError as e:  # the missing module first: often a dependency of the user's module, not the module
         raise TeamGailError(
-            f"cannot import {module_name!r} named by {what} {path!r} ({e}); install it, run from the directory that "
+            f"{e} (importing {module_name!r}, named by {what} {path!r}); install it, run from the directory that "
             "holds it, or add that directory to PYTHONPATH."
         ) from None
     obj: Any = module

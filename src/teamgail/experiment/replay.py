@@ -61,6 +61,20 @@ def evaluate_run(
     return evaluate_policy(policy, env, episodes, seed, greedy)
 
 
+def evaluation_summary(
+    run_dir: Path, episodes: int, seed: int, greedy: bool = False, checkpoint: Which = "latest"
+) -> str:
+    """One line for ``teamgail eval``: steps per episode, success, and the env's own return, team and per agent."""
+    policy, cfg = load_run_policy(run_dir, checkpoint)
+    stats = evaluate_policy(policy, build_env(cfg, min(episodes, 100), seed), episodes, seed, greedy)
+    team = stats.team_return
+    agents = ", ".join(f"{a} {r:.3f}" for a, r in zip(policy.spec.agent_ids, stats.agent_returns, strict=True))
+    return (
+        f"{stats.mean:.3f} ± {stats.std:.3f} steps per episode, success {stats.success_rate:.1%}; "
+        f"return {team.mean():.3f} ± {team.std():.3f} per episode (team; per agent: {agents})"
+    )
+
+
 def final_eval(run_dir: Path, episodes: int, compute: bool = True) -> dict | None:
     """The final checkpoint's evaluation on ``episodes`` episodes (seed ``FINAL_EVAL_SEED``), cached in the run.
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -10,6 +11,7 @@ from teamgail.envs.base import BatchedEnv
 from teamgail.envs.registry import make_env
 from teamgail.errors import TeamGailError
 from teamgail.experts.base import TeamController
+from teamgail.spaces import TeamSpec
 
 
 @dataclass(frozen=True)
@@ -124,13 +126,20 @@ def run_episodes(
     )
 
 
-def evaluate_expert(env_id: str, episodes: int, seed: int, num_envs: int = 64, progress: bool = False) -> EpisodeStats:
-    """Episode statistics of the expert of ``env_id`` over ``episodes`` episodes (registry horizons)."""
-    from teamgail.experts.registry import make_expert
+def evaluate_expert(
+    env_id: str,
+    episodes: int,
+    seed: int,
+    num_envs: int = 64,
+    progress: bool = False,
+    factory: Callable[[TeamSpec, int, np.random.Generator], TeamController] | None = None,
+) -> EpisodeStats:
+    """Episode statistics of the expert of ``env_id`` (or ``factory``'s controller) over ``episodes`` episodes."""
+    from teamgail.experts.registry import expert_factory
 
     num_envs = max(1, min(num_envs, episodes))
     env = make_env(env_id, num_envs, seed)
     # The controller's stream is independent of the env's: both derive from ``seed``.
     rng = np.random.default_rng(np.random.SeedSequence([seed, 1]))
-    controller = make_expert(env_id, num_envs, rng, spec=env.spec)
+    controller = (factory or expert_factory(env_id))(env.spec, num_envs, rng)
     return run_episodes(env, controller, episodes, seed, progress)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib
+from collections.abc import Callable
 
 import numpy as np
 
@@ -51,6 +52,23 @@ def has_expert(env_id: str) -> bool:
 def expert_names() -> tuple[str, ...]:
     """The env ids that have an expert heuristic (every registered id of a known family)."""
     return tuple(e for e in env_ids() if e.split("-", 1)[0] in FAMILIES)
+
+
+def expert_factory(
+    env_id: str, expert: str | None = None
+) -> Callable[[TeamSpec, int, np.random.Generator], TeamController]:
+    """``(spec, num_envs, rng) -> controller`` of ``expert`` (``package.module:name``) or of the env's built-in one.
+
+    ``expert`` names a TeamController subclass or a team function ``obs -> actions`` (importing it runs its
+    module); without it an env with no built-in expert is refused here, before anything runs.
+    """
+    if expert is not None:
+        from teamgail.data.arrays import controller_factory  # lazy: data imports the experts
+        from teamgail.envs.registry import import_object
+
+        return controller_factory(import_object(expert, "--expert"), name=expert)
+    _family(env_id)
+    return lambda spec, num_envs, rng: make_expert(env_id, num_envs, rng, spec=spec)
 
 
 def make_expert(env_id: str, num_envs: int, rng: np.random.Generator, spec: TeamSpec | None = None) -> TeamController:
