@@ -60,6 +60,8 @@ def load_demo_files(paths: str | os.PathLike[str] | Sequence[str | os.PathLike[s
     return loaded[0] if len(loaded) == 1 else concat_demonstrations(loaded)
 
 
-def absolute_paths(paths: str | Sequence[str]) -> tuple[str, ...]:
-    """``paths`` as absolute path strings (a run stays resumable from any directory)."""
-    return tuple(str(Path(p).resolve()) for p in ((paths,) if isinstance(paths, str) else paths))
+def absolute_demos(paths: str | Sequence[str]) -> str | tuple[str, ...]:
+    """``paths`` (one path or several) made absolute, keeping its shape (a run stays resumable from any directory)."""
+    if isinstance(paths, str):
+        return str(Path(paths).resolve())
+    return tuple(str(Path(p).resolve()) for p in paths)

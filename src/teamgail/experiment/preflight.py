@@ -3,9 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
-from pathlib import Path
 
-from teamgail.data.dataset import load_demonstrations
+from teamgail.data.merge import absolute_demos, load_demo_files
 from teamgail.errors import TeamGailError
 from teamgail.experiment.build import build_env, demo_spec
 from teamgail.experiment.config import TrainConfig
@@ -21,8 +20,8 @@ def check_fresh_run(cfg: TrainConfig) -> TrainConfig:
     """
     check_device(cfg.device)
     if cfg.demos is not None:  # a bad file fails here, before any run directory is written
-        load_demonstrations(cfg.demos, demo_spec(cfg))
-        cfg = dataclasses.replace(cfg, demos=str(Path(cfg.demos).resolve()))  # resumable from any directory
+        load_demo_files(cfg.demos, demo_spec(cfg))
+        cfg = dataclasses.replace(cfg, demos=absolute_demos(cfg.demos))  # resumable from any directory
     env = build_env(cfg, 1, cfg.seed)
     close = getattr(env, "close", None)
     if close is not None:

@@ -38,6 +38,7 @@ from teamgail.algos.imitation import Hooks, Imitation
 from teamgail.algos.trainer import Learner, train_iteration
 from teamgail.atomic import write_text
 from teamgail.data.dataset import Demonstrations, load_demonstrations, save_demonstrations
+from teamgail.data.merge import load_demo_files
 from teamgail.errors import TeamGailError
 from teamgail.experiment.best import best_eval_row, restore_best_file, score
 from teamgail.experiment.build import build_env, build_run, demo_spec
@@ -151,7 +152,7 @@ def demonstrations(cfg: TrainConfig, run_dir: Path) -> Demonstrations | None:
         return None
     spec = demo_spec(cfg)
     if cfg.demos is not None:
-        return load_demonstrations(cfg.demos, spec)
+        return load_demo_files(cfg.demos, spec)  # several files: concatenated, each episode's source kept
     im = cfg.imitation
     path = run_dir / f"demos-{cfg.env}-{im.demo_steps}-seed{im.demo_seed}.h5"
     if path.exists():

@@ -58,7 +58,9 @@ def same_config(want: TrainConfig, saved: Path) -> bool:
 
     want = resolve(want)
     if want.demos is not None:
-        want = dataclasses.replace(want, demos=str(Path(want.demos).resolve()))
+        from teamgail.data.merge import absolute_demos
+
+        want = dataclasses.replace(want, demos=absolute_demos(want.demos))
     have = resolve(load_config(saved))
     have = dataclasses.replace(have, compile=want.compile, torch_threads=want.torch_threads)
     return to_dict(have) == to_dict(want)
