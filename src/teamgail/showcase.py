@@ -22,7 +22,7 @@ def expert_gif(
 ) -> int:
     """Write a GIF of one episode of ``env_id`` played by the expert (``expert``: yours, ``package.module:name``)
     or a random team; returns the frame count."""
-    from teamgail.envs.render import record_episode, render_rgb, write_gif
+    from teamgail.envs.render import gif_frames, record_episode, write_gif
     from teamgail.experts.base import RandomController
     from teamgail.experts.registry import expert_factory
 
@@ -31,7 +31,7 @@ def expert_gif(
     rng = np.random.default_rng(seed)
     ctrl = factory(env.spec, 1, rng) if factory is not None else RandomController(env.spec, 1, rng)
     frames = record_episode(env, ctrl, seed=seed)
-    write_gif([render_rgb(f, cell=48) for f in frames], out, fps=fps)
+    write_gif(gif_frames(frames), out, fps=fps)
     return len(frames)
 
 

@@ -147,3 +147,25 @@ def test_record_episode_success_and_max_frames() -> None:
     assert len(short) == 3 and [f.t for f in short] == [0, 1, 2]
     with pytest.raises(TeamGailError):
         record_episode(env, RandomController(env.spec, 2, np.random.default_rng(0)), seed=0)
+
+
+def test_gif_frames_carry_one_legend_naming_every_class_and_cell_kind() -> None:
+    from teamgail.envs.render import LEGEND_ROW, gif_frames, legend_strip
+
+    first = GridFrame(5, [("predator", 0, 0), ("capture", 4, 4)], {"prey": [(2, 2)]}, t=0)
+    last = GridFrame(5, [("predator", 2, 2), ("capture", 2, 2)], {"prey": [(2, 2)], "captured": [(2, 2)]}, t=3)
+    images = gif_frames([first, last], cell=48)
+    grid_h = render_rgb(first, cell=48).shape[0]
+    (shape,) = {img.shape for img in images}  # one size for every frame, as a GIF needs
+    assert shape[1:] == (5 * 48 + 1, 3) and (shape[0] - grid_h) % LEGEND_ROW == 0 and shape[0] > grid_h
+    strips = [img[grid_h:] for img in images]
+    assert np.array_equal(strips[0], strips[1])  # "captured", seen only at the end, is in every frame's legend
+    colours = {tuple(c) for c in strips[0].reshape(-1, 3)}
+    for name in ("predator", "capture"):
+        assert CLASS_COLOURS[name] in colours
+    for name in ("prey", "captured"):
+        assert TARGET_COLOURS[name] in colours
+    narrow = legend_strip(["predator", "capture"], ["prey", "captured"], width=80)
+    assert narrow.shape[0] > LEGEND_ROW  # wraps onto more rows when the grid is narrow
+    image = np.zeros((10, 10, 3), np.uint8)  # a frame an external env drew itself stays as it is
+    assert gif_frames([image])[0] is image

@@ -176,6 +176,54 @@ def render_rgb(frame: GridFrame | np.ndarray, cell: int = 24, show_t: bool = Tru
     return np.concatenate([np.asarray(header, dtype=np.uint8), img], axis=0)
 
 
+LEGEND_ROW = 16
+"""Height in pixels of one row of the legend under a GIF's grid."""
+
+
+def legend_strip(classes: list[str], targets: list[str], width: int) -> np.ndarray:
+    """What the shapes and colours mean, uint8 [H, width, 3]: a disc per agent class, a square per cell kind.
+
+    Colours are chosen as ``render_rgb`` chooses them for frames with these names; entries wrap onto
+    as many rows of ``LEGEND_ROW`` pixels as ``width`` needs.
+    """
+    tcol = _colour_map(targets, TARGET_COLOURS)
+    ccol = _colour_map(classes, CLASS_COLOURS, skip=sum(k not in TARGET_COLOURS for k in targets))
+    entries = [(c, "disc", ccol[c]) for c in classes] + [(k, "square", tcol[k]) for k in targets]
+    placed: list[tuple[int, int, str, str, np.ndarray]] = []
+    x, row = 2, 0
+    for label, shape, colour in entries:
+        w = 14 + 6 * len(label) + 10  # swatch, text of the default 6-pixel font, gap
+        if x > 2 and x + w > width:
+            x, row = 2, row + 1
+        placed.append((x, row, label, shape, colour))
+        x += w
+    img = Image.new("RGB", (width, LEGEND_ROW * (row + 1)), BACKGROUND)
+    draw = ImageDraw.Draw(img)
+    for x, r, label, shape, colour in placed:
+        y, fill = r * LEGEND_ROW + 2, tuple(int(v) for v in colour)
+        if shape == "disc":
+            draw.ellipse((x, y, x + 11, y + 11), fill=fill, outline=tuple(int(v * 0.55) for v in colour))
+        else:
+            draw.rectangle((x, y, x + 11, y + 11), fill=fill)
+        draw.text((x + 15, y), label, fill=(0, 0, 0))
+    return np.asarray(img, dtype=np.uint8)
+
+
+def gif_frames(frames: list[GridFrame] | list[np.ndarray], cell: int = 48) -> list[np.ndarray]:
+    """Images of an episode's frames, each with the step count above and one legend (for every name seen) below.
+
+    Frames an env drew itself (external envs: images already) are returned as they are.
+    """
+    images = [render_rgb(f, cell=cell) for f in frames]
+    grid = [f for f in frames if isinstance(f, GridFrame)]
+    if not grid or len(grid) != len(frames):
+        return images
+    classes = list(dict.fromkeys(c for f in grid for c in _class_order(f)))
+    targets = list(dict.fromkeys(k for f in grid for k in f.targets))
+    strip = legend_strip(classes, targets, images[0].shape[1])
+    return [np.concatenate([img, strip], axis=0) for img in images]
+
+
 def write_gif(frames: list[np.ndarray], path: str | os.PathLike[str], fps: int = 4) -> Path:
     """Write RGB frames uint8 [H, W, 3] (all one size) as a looping GIF, atomically; returns the path.
 

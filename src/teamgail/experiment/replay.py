@@ -107,12 +107,12 @@ def render_run(
     run_dir: Path, out: Path, seed: int, greedy: bool = False, fps: int = 4, checkpoint: Which = "latest"
 ) -> int:
     """Write a GIF of one episode of the run's latest (or best) checkpoint; returns the frame count."""
-    from teamgail.envs.render import record_episode, render_rgb, write_gif
+    from teamgail.envs.render import gif_frames, record_episode, write_gif
 
     policy, cfg = load_run_policy(run_dir, checkpoint)
     env = build_env(cfg, 1, seed)
     policy.eval()
     with torch.no_grad():
         frames = record_episode(env, PolicyController(policy, 1, seed, greedy), seed=seed)
-    write_gif([render_rgb(f, cell=48) for f in frames], out, fps=fps)
+    write_gif(gif_frames(frames), out, fps=fps)
     return len(frames)
