@@ -203,6 +203,6 @@ def _run(env: Any, ctrl: TeamController, steps: int, env_seed: int, progress: bo
 def _progress(total: int, enabled: bool) -> Any:
     if not enabled:
         return None
-    from tqdm import tqdm  # lazy: only interactive collection draws a bar
+    from teamgail.progress import progress_bar
 
-    return tqdm(total=total, unit="step", desc="collecting")
+    return progress_bar(total, "collecting", "step")

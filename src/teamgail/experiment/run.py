@@ -55,6 +55,7 @@ from teamgail.experiment.evaluate import evaluate_policy
 from teamgail.experiment.health import HealthMonitor, NumericalError
 from teamgail.experiment.lock import run_lock
 from teamgail.experiment.preflight import check_fresh_run
+from teamgail.progress import progress_bar
 
 TIMING_PREFIX = "time_"
 EVAL_KEYS = ("eval_mean_steps", "eval_std_steps", "eval_success_rate", "eval_mean_return")
@@ -244,13 +245,11 @@ def _loop(
     best_record: dict[str, Any] | None,
 ) -> dict[str, Any]:
     from torch.utils.tensorboard import SummaryWriter
-    from tqdm import tqdm
-
     assert cfg.iterations is not None
     start = learner.iteration
     metrics = MetricsFile(run_dir / "metrics.csv", keep_until=start)
     writer = SummaryWriter(str(run_dir / "tb"), purge_step=start + 1)
-    bar = tqdm(total=cfg.iterations, initial=start, disable=not progress, desc=f"{cfg.env} {cfg.method}", unit="it")
+    bar = progress_bar(cfg.iterations, f"{cfg.env} {cfg.method}", "it", initial=start, enabled=progress)
     t0, last_eval, metric = time.perf_counter(), float("nan"), cfg.best_metric
     if best_record is not None:  # a resume: best.pt must be the kept iterations' best, not the dropped ones'
         restore_best_file(run_dir / "best.pt", best_record)

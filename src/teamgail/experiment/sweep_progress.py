@@ -16,6 +16,7 @@ from teamgail.errors import TeamGailError
 from teamgail.experiment.config import TrainConfig, resolve
 from teamgail.experiment.shared import data_dir
 from teamgail.experiment.spec import Trial
+from teamgail.progress import progress_bar
 
 
 def iterations_done(trials: Sequence[Trial]) -> int:
@@ -41,8 +42,6 @@ class SweepProgress:
     """``with SweepProgress(trials) as p: ... p.trial_done(result)``: a tqdm bar polled every ``poll_s`` seconds."""
 
     def __init__(self, trials: Sequence[Trial], enabled: bool = True, desc: str = "sweep", poll_s: float = 5.0) -> None:
-        from tqdm import tqdm
-
         self.trials = list(trials)
         self.total = sum(planned_iterations(t) for t in self.trials)
         self.done = self.failed = 0
@@ -51,7 +50,7 @@ class SweepProgress:
         self._poll_s = poll_s
         start = iterations_done(self.trials) if self.total else 0
         unit = "it" if self.total else "run"
-        self.bar = tqdm(total=self.total or len(self.trials), initial=start, desc=desc, unit=unit, disable=not enabled)
+        self.bar = progress_bar(self.total or len(self.trials), desc, unit, initial=start, enabled=enabled)
         self._thread = threading.Thread(target=self._poll, daemon=True) if enabled and self.total else None
         self.refresh()
 

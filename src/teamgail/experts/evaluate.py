@@ -101,9 +101,9 @@ def run_episodes(
     running = np.zeros((env.num_envs, env.spec.n_agents))  # each copy's return so far in its episode
     bar = None
     if progress:
-        from tqdm import tqdm
+        from teamgail.progress import progress_bar
 
-        bar = tqdm(total=episodes, unit="ep", desc=env.spec.env_id)
+        bar = progress_bar(episodes, env.spec.env_id, "ep")
     obs = env.reset(seed)
     controller.reset(np.arange(env.num_envs))
     while (done_count < quota).any():
