@@ -65,3 +65,24 @@ def absolute_demos(paths: str | Sequence[str]) -> str | tuple[str, ...]:
     if isinstance(paths, str):
         return str(Path(paths).resolve())
     return tuple(str(Path(p).resolve()) for p in paths)
+
+
+def take_episodes(demos: Demonstrations, k: int) -> Demonstrations:
+    """The first ``k`` episodes of ``demos`` (all of them when it holds fewer), sources included."""
+    k = min(int(k), demos.num_episodes)
+    if k < 1:
+        raise DatasetError(f"cannot take {k} episodes; take at least one.")
+    t = int(demos.episode_starts[k - 1] + demos.episode_lengths[k - 1])
+    s = demos.sources
+    return dataclasses.replace(
+        demos,
+        obs={a: v[:t] for a, v in demos.obs.items()},
+        actions={a: v[:t] for a, v in demos.actions.items()},
+        rewards={a: v[:t] for a, v in demos.rewards.items()},
+        final_obs={a: v[:k] for a, v in demos.final_obs.items()},
+        episode_starts=demos.episode_starts[:k],
+        episode_lengths=demos.episode_lengths[:k],
+        terminated=demos.terminated[:t],
+        truncated=demos.truncated[:t],
+        sources=None if s is None else dataclasses.replace(s, index=s.index[:k], recorded=s.recorded[:k]),
+    )
