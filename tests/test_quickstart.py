@@ -6,14 +6,25 @@ import json
 from pathlib import Path
 
 import imageio.v3 as iio
+import numpy as np
+import pytest
 
+from teamgail.experts.registry import table2_verdict
 from teamgail.showcase import QUICKSTART_ENV, run_quickstart
 
 
-def test_quickstart_writes_the_report_its_figures_and_resumes(tmp_path: Path) -> None:
+def test_quickstart_writes_the_report_its_figures_and_resumes(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     out = tmp_path / "qs"
     report = run_quickstart(out, iterations=1, episodes=12, steps=300)
+    first = capsys.readouterr().out
+    assert "already done" not in first
     text = report.read_text()
+    expert = json.loads((out / "quickstart.json").read_text())["stages"]["expert"]["result"]["expert"]
+    lengths = np.array(expert["lengths"])
+    verdict = table2_verdict(QUICKSTART_ENV, lengths.mean(), lengths.std())  # the expert's verdict is said
+    assert verdict in first and verdict in text and "Table 2" in verdict
     for row in ("| learned team (ours) |", "| expert heuristic |", "| random team |", "| thesis Table 2 expert |"):
         assert row in text
     assert "| 12 |" in text  # the episode counts of the evaluations
@@ -28,3 +39,11 @@ def test_quickstart_writes_the_report_its_figures_and_resumes(tmp_path: Path) ->
     mtime = (out / "run-ours" / "checkpoint.pt").stat().st_mtime_ns
     run_quickstart(out, iterations=1, episodes=12, steps=300)  # rerunning resumes: nothing is retrained
     assert (out / "run-ours" / "checkpoint.pt").stat().st_mtime_ns == mtime
+    again = capsys.readouterr().out
+    assert again.count("already done") == 5 and verdict in again  # every stage says it is done, not redone
+    assert report.read_text() == text  # the first run's wall time stays
+
+    run_quickstart(out, iterations=2, episodes=12, steps=300)  # a larger budget trains on from the finished run
+    assert "[3/5] training" in capsys.readouterr().out
+    assert json.loads((out / "run-ours" / "summary.json").read_text())["iterations"] == 2
+    assert "Budget: 2 PPO iterations" in report.read_text()

@@ -39,7 +39,7 @@ def expert(env_id: EnvId, episodes: int = 2000, seed: int = 0, num_envs: int = 6
             (default: the thesis heuristic of the env). Importing it runs that module's code.
     """
     from teamgail.experts.evaluate import evaluate_expert
-    from teamgail.experts.registry import THESIS_TABLE2, expert_factory
+    from teamgail.experts.registry import THESIS_TABLE2, expert_factory, table2_verdict
 
     _positive(episodes=episodes, num_envs=num_envs)
     _check_seed(seed)
@@ -50,8 +50,7 @@ def expert(env_id: EnvId, episodes: int = 2000, seed: int = 0, num_envs: int = 6
         f" team return {stats.mean_return:.3f}"
     )
     if expert is None and env_id in THESIS_TABLE2:
-        mean, std = THESIS_TABLE2[env_id]
-        print(f"{env_id}: thesis Table 2 {mean:.3f} ± {std:.3f}; mean off by {100 * (stats.mean / mean - 1):+.1f}%")
+        print(f"{env_id}: {table2_verdict(env_id, stats.mean, stats.std)}")
 
 
 def demos(

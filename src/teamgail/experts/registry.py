@@ -31,7 +31,24 @@ THESIS_TABLE2: dict[str, tuple[float, float]] = {
     "fc-10x10": (16.160, 8.247),
     "fc-20x20": (24.213, 13.721),
 }
-"""Thesis Appendix B Table 2: expert episode length (mean, std) per env id (ENVS.md §5.1)."""
+"""Thesis Appendix B Table 2: expert episode length (mean, std) per env id."""
+TABLE2_MEAN_TOLERANCE = 0.05
+"""How far an expert's mean episode length may lie from Table 2's, as a fraction of it."""
+TABLE2_STD_TOLERANCE = 0.20
+"""How far its standard deviation may lie from Table 2's, as a fraction of it."""
+
+
+def table2_verdict(env_id: str, mean: float, std: float) -> str:
+    """One line: whether an expert's mean ± std episode length is within the tolerances of Table 2's."""
+    t_mean, t_std = THESIS_TABLE2[env_id]
+    off_mean, off_std = mean / t_mean - 1, std / t_std - 1
+    ok = abs(off_mean) <= TABLE2_MEAN_TOLERANCE and abs(off_std) <= TABLE2_STD_TOLERANCE
+    return (
+        f"{'matches' if ok else 'does not match'} Table 2 ({t_mean:.3f} ± {t_std:.3f}): mean {100 * off_mean:+.1f}% "
+        f"(within ±{100 * TABLE2_MEAN_TOLERANCE:.0f}%: {'yes' if abs(off_mean) <= TABLE2_MEAN_TOLERANCE else 'no'}), "
+        f"std {100 * off_std:+.1f}% (within ±{100 * TABLE2_STD_TOLERANCE:.0f}%: "
+        f"{'yes' if abs(off_std) <= TABLE2_STD_TOLERANCE else 'no'})"
+    )
 
 
 def _family(env_id: str) -> tuple[str, str]:
