@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
+from teamgail.algos.compile import check_compiler
 from teamgail.data.merge import absolute_demos, load_demo_files
 from teamgail.errors import TeamGailError
 from teamgail.experiment.build import build_env, demo_spec
@@ -14,11 +15,13 @@ from teamgail.experiment.device import check_device
 def check_fresh_run(cfg: TrainConfig) -> TrainConfig:
     """``cfg`` (resolved) with its demos path made absolute, once every refusal a run can meet up front has passed.
 
-    Checked: the device, the demonstration file against the env, that the env builds (a user env's
-    factory runs and its spaces are ones the networks take), and that an expert exists to generate
-    demonstrations when they are needed and no file is given.
+    Checked: the device, a C++ compiler for ``compile``, the demonstration files against the env, that
+    the env builds (a user env's factory runs and its spaces are ones the networks take), and that an
+    expert exists to generate demonstrations when they are needed and no file is given.
     """
     check_device(cfg.device)
+    if cfg.compile:
+        check_compiler()
     if cfg.demos is not None:  # a bad file fails here, before any run directory is written
         load_demo_files(cfg.demos, demo_spec(cfg))
         cfg = dataclasses.replace(cfg, demos=absolute_demos(cfg.demos))  # resumable from any directory
