@@ -63,7 +63,7 @@ def _lock(fd: int, wait: bool, write: bool = True) -> bool | None:
     try:
         import fcntl
 
-        cmd = fcntl.F_OFD_SETLKW if wait else fcntl.F_OFD_SETLK  # type: ignore[attr-defined]
+        cmd = getattr(fcntl, "F_OFD_SETLKW" if wait else "F_OFD_SETLK")  # Linux only
     except (ImportError, AttributeError):  # pragma: no cover - not Linux
         return None
     # struct flock {short l_type, l_whence; off_t l_start, l_len; pid_t l_pid (0 for OFD locks)}
