@@ -6,6 +6,7 @@ stderr with exit status 2 — never a traceback.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import sys
@@ -220,6 +221,7 @@ def train(
     out: Path | None = None,
     resume: Path | None = None,
     config: Path | None = None,
+    seeds: str | None = None,
     progress: bool = True,
 ) -> None:
     """Train a team (thesis presets per difficulty); writes a run directory with metrics, TensorBoard, checkpoints.
@@ -230,9 +232,27 @@ def train(
         resume: Continue the killed (or finished) run in this directory from its last checkpoint (with --compile,
             and --iterations N to raise its budget to N iterations).
         config: Start a fresh run from a saved config.json (with --out and --compile at most).
+        seeds: Train one run per seed, e.g. 0,1,2, as one population in one process (one batched model; each
+            member's numbers equal its single run's): writes OUT/seed-S/ for each, a complete run directory.
+            --resume OUT continues the whole population.
         progress: Show a progress bar.
     """
-    from teamgail.experiment import run
+    from teamgail.experiment import population, run
+
+    if seeds is not None:
+        if resume is not None or config is not None:
+            raise TeamGailError("--seeds starts a fresh population; resume one with --resume OUT alone.")
+        if out is None:
+            raise TeamGailError("--seeds needs --out, the directory that will hold one run per seed.")
+        members = [dataclasses.replace(cfg, seed=s) for s in population.parse_seeds(seeds)]
+        print(json.dumps(population.train_population(members, out, progress=progress), indent=2))
+        return
+    if resume is not None and population.is_population(resume):
+        saved_config_only(cfg, "--resume", ("iterations",))
+        compile = True if cfg.compile else None
+        summaries = population.resume_population(resume, progress, compile, cfg.iterations)
+        print(json.dumps(summaries, indent=2))
+        return
 
     if resume is not None and (config is not None or out is not None):
         raise TeamGailError("--resume continues the run in its own directory as saved; drop --config and --out.")

@@ -9,6 +9,7 @@ import statistics
 
 import pytest
 import torch
+from torch import nn
 from test_bc import relay_demos
 
 from teamgail.algos import PPOConfig, collect_rollout, make_learner, ppo_loss, start_carry, train_iteration
@@ -122,16 +123,22 @@ def test_extra_loss_is_weighted_reconstruction_plus_online_bc(pcp: dict, bc_weig
     im = _imitation(pcp, reverse=reverse, rec_weight=0.1, bc=bc, bc_weight=bc_weight)
     mb = _minibatch(pcp, policy, CentralCritic(spec, 16, generator=_gen(7)))
     state = bc.state_dict()
-    got = im.extra_loss(mb)
+    terms = im.hooks()["extra_loss"]
+    assert terms is not None and set(terms.modules()) == {"reverse"}
+    batch = terms.batch()
+    got, stats = terms.loss(policy, nn.ModuleDict(terms.modules()), mb, batch)
+    terms.advance(stats)
     after = bc.state_dict()
     bc.load_state_dict(state)
     want = 0.1 * reconstruction_loss(reverse, mb.out.logits, mb.out.messages)
     if bc_weight > 0:
         want = want + bc_weight * bc_loss(policy, bc)
-        assert set(im.pop_stats()) == {"rec_loss", "bc_loss"}
+        assert {"rec_loss", "bc_loss"} <= set(stats)
+        assert not torch.equal(after["h"], state["h"])  # the BC lanes' GRU states were carried on
     else:  # no BC term: the demo segments are not even drawn
+        assert batch[1] is None
         assert after["queue_pos"] == state["queue_pos"] and torch.equal(after["h"], state["h"])
-        assert set(im.pop_stats()) == {"rec_loss"}
+        assert set(stats) == {"rec_loss"}
     assert torch.allclose(got, want)
     got.backward()  # L_R and L_BC reach the policy and the reverse model
     assert all(p.grad is not None for p in reverse.parameters())

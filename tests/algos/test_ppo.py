@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import torch
+from torch import nn
 
 from teamgail.algos import Minibatch, PPOConfig, make_learner, summarize, train_iteration, train_rl
 from teamgail.algos.rollout import RolloutBuffer
@@ -18,24 +19,44 @@ def _models(comm: str, seed: int, hidden: int = 16) -> tuple:
     return env, TeamPolicy(env.spec, hidden, comm, generator=gen), CentralCritic(env.spec, hidden, generator=gen)
 
 
+class _MessageNorm:
+    """An ExtraLoss: 10·mean m² on the minibatch's own forward pass, with a trainable scale module of its own."""
+
+    def __init__(self) -> None:
+        self.scale = nn.Linear(1, 1, bias=False)
+        self.seen: list[Minibatch] = []
+        self.advanced = 0
+
+    def modules(self) -> dict[str, nn.Module]:
+        return {"scale": self.scale}
+
+    def batch(self) -> torch.Tensor:
+        return torch.ones(1, 1)
+
+    def loss(self, policy, modules, mb, batch):
+        self.seen.append(mb)
+        assert mb.out is not None
+        loss = 10.0 * mb.out.messages.pow(2).mean() * modules["scale"](batch).squeeze().pow(2)
+        return loss, {"_handed_back": torch.ones(3)}
+
+    def advance(self, stats) -> None:
+        assert stats["_handed_back"].shape == (3,)
+        self.advanced += 1
+
+
 def test_extra_loss_runs_per_minibatch_on_the_shared_forward_and_trains() -> None:
     env, policy, critic = _models("concat", 0)
-    learner = make_learner(env, policy, critic, CFG, 0)
-    seen: list[Minibatch] = []
-
-    def extra(mb: Minibatch) -> torch.Tensor:
-        seen.append(mb)
-        assert mb.out is not None and mb.out.messages.requires_grad
-        return 10.0 * mb.out.messages.pow(2).mean()
-
+    extra = _MessageNorm()
+    learner = make_learner(env, policy, critic, CFG, 0, extra_modules=(extra.scale,))
     before = float(learner.policy.groups["speaker"].sets[0].enc.weight.detach().norm())
+    scale_before = float(extra.scale.weight.detach())
     stats = train_iteration(learner, extra_loss=extra)
     n_segments = 256 // CFG.segment_length
-    assert len(seen) == CFG.epochs * n_segments // CFG.segments_per_minibatch
-    assert seen[0].out.logits.shape == (CFG.segment_length, 8, 2, 2)
-    assert (
-        "extra_loss" in stats and float(learner.policy.groups["speaker"].sets[0].enc.weight.detach().norm()) != before
-    )
+    assert len(extra.seen) == extra.advanced == CFG.epochs * n_segments // CFG.segments_per_minibatch
+    assert extra.seen[0].out.logits.shape == (CFG.segment_length, 8, 2, 2)
+    assert "extra_loss" in stats and "_handed_back" not in stats
+    assert float(learner.policy.groups["speaker"].sets[0].enc.weight.detach().norm()) != before
+    assert float(extra.scale.weight.detach()) != scale_before  # the extra term's own module is optimised too
 
 
 def test_reward_function_replaces_the_env_reward() -> None:

@@ -26,42 +26,46 @@ def _learner(cfg: PPOConfig, seed: int = 0):
 
 
 def _kls_seen(monkeypatch: pytest.MonkeyPatch) -> list[float]:
-    """The approx KL of every minibatch the loss is computed on (stepped or not), in order."""
+    """The approx KL of every gradient-free check before a step (made when a target is set), in order."""
     seen: list[float] = []
     real = ppo_mod.ppo_loss
 
     def recording(*args, **kwargs):
         loss, stats, mb = real(*args, **kwargs)
-        seen.append(float(stats["approx_kl"]))
+        if not torch.is_grad_enabled():  # the check, not the step's own (vmapped) forward pass
+            seen.append(float(stats["approx_kl"]))
         return loss, stats, mb
 
     monkeypatch.setattr(ppo_mod, "ppo_loss", recording)
     return seen
 
 
-def test_none_takes_every_step(monkeypatch: pytest.MonkeyPatch) -> None:
+def _params(learner) -> list[torch.Tensor]:
+    return [p.detach().clone() for p in [*learner.policy.parameters(), *learner.critic.parameters()]]
+
+
+def test_none_takes_every_step_and_an_unreached_target_changes_nothing(monkeypatch: pytest.MonkeyPatch) -> None:
+    free = _learner(CFG)
+    assert train_iteration(free)["ppo_updates"] == STEPS
     seen = _kls_seen(monkeypatch)
-    learner = _learner(CFG)
-    learner.loss_fn = ppo_mod.ppo_loss  # the recording one
-    stats = train_iteration(learner)
+    checked = _learner(dataclasses.replace(CFG, target_kl=1e9))
+    stats = train_iteration(checked)
     assert stats["ppo_updates"] == STEPS == len(seen)
     assert seen[0] == pytest.approx(0.0, abs=1e-7)  # ratio 1 before any update
     assert max(seen) > 1e-3  # the policy did move, so a small target would have stopped it
+    assert all(torch.equal(p, q) for p, q in zip(_params(free), _params(checked)))  # the checks are side-effect free
 
 
 def test_the_epochs_stop_at_the_first_minibatch_over_the_target(monkeypatch: pytest.MonkeyPatch) -> None:
     seen = _kls_seen(monkeypatch)
-    free = _learner(CFG)
-    free.loss_fn = ppo_mod.ppo_loss
-    train_iteration(free)
+    train_iteration(_learner(dataclasses.replace(CFG, target_kl=1e9)))
     free_kls = list(seen)
     target = sorted(free_kls)[len(free_kls) // 2]  # the median KL of an unstopped iteration: it stops midway
     first_over = next(i for i, kl in enumerate(free_kls) if kl > target)
     seen.clear()
     stopped = _learner(dataclasses.replace(CFG, target_kl=target))
-    stopped.loss_fn = ppo_mod.ppo_loss
     stats = train_iteration(stopped)
-    # Same seed, same steps up to the stop: the KLs agree, the offending minibatch is the last one computed
+    # Same seed, same steps up to the stop: the KLs agree, the offending minibatch is the last one checked
     # and its step is not taken.
     assert seen == pytest.approx(free_kls[: first_over + 1], rel=1e-5, abs=1e-8)
     assert stats["ppo_updates"] == first_over < STEPS

@@ -15,17 +15,16 @@ discriminator, the reverse model, the samplers and their generators, all in ``st
 
 from __future__ import annotations
 
-from typing import Any, TypedDict
+from typing import Any
 
 import torch
 from torch import Tensor, nn
 
-from teamgail.algos.bc import bc_log_probs, bc_loss
-from teamgail.algos.compile import maybe_compile
-from teamgail.algos.ppo import ExtraLoss, Minibatch
+from teamgail.algos.bc import bc_log_probs
+from teamgail.algos.ppo import Minibatch
 from teamgail.algos.rollout import RolloutBuffer
-from teamgail.algos.trainer import RewardFn, RolloutHook
-from teamgail.data.samplers import SegmentSampler, TransitionSampler, rollout_sampler
+from teamgail.algos.trainer import Hooks
+from teamgail.data.samplers import DemoSegments, SegmentSampler, TransitionSampler, rollout_sampler
 from teamgail.discriminators import DiscriminatorTrainer, imitation_reward, steps_per_rollout
 from teamgail.discriminators.absorbing import AbsorbingState, absorbing_share
 from teamgail.discriminators.rewards import RewardTransform, log_d
@@ -34,12 +33,44 @@ from teamgail.nn.policy import TeamPolicy
 from teamgail.nn.reverse import reconstruction_loss
 
 
-class Hooks(TypedDict, total=False):
-    """Keyword arguments of ``train_iteration`` that plug an imitation objective into PPO."""
+class AuxTerms:
+    """λ1·L_R on the PPO minibatch's own forward pass + λ2·L_BC on the next demo segments (an ``ExtraLoss``)."""
 
-    reward_fn: RewardFn | None
-    on_rollout: RolloutHook | None
-    extra_loss: ExtraLoss | None
+    def __init__(
+        self, reverse: nn.Module | None, rec_weight: float, bc: SegmentSampler | None, bc_weight: float
+    ) -> None:
+        self.reverse, self.rec_weight, self.bc, self.bc_weight = reverse, rec_weight, bc, bc_weight
+
+    def modules(self) -> dict[str, nn.Module]:
+        """The reverse model, trained end to end with the policy (thesis §4.3), when λ1 > 0."""
+        return {"reverse": self.reverse} if self.rec_weight > 0 and self.reverse is not None else {}
+
+    def batch(self) -> tuple[Tensor, DemoSegments | None]:
+        """The weights (λ1, λ2) as data — so population members may differ in them — and, when λ2 > 0, the next
+        BC demo segments (with their carried GRU states)."""
+        weights = torch.tensor([self.rec_weight, self.bc_weight], dtype=torch.float32)
+        return weights, (self.bc.sample() if self.bc_weight > 0 and self.bc is not None else None)
+
+    def loss(
+        self, policy: TeamPolicy, modules: nn.ModuleDict, mb: Minibatch, batch: tuple[Tensor, DemoSegments | None]
+    ) -> tuple[Tensor, dict[str, Tensor]]:
+        """λ1·L_R(mb.out) + λ2·L_BC(segments); stats rec_loss, bc_loss and ``_bc_h_last`` (the states to carry)."""
+        weights, segments = batch
+        loss, stats = torch.zeros(()), {}
+        if "reverse" in modules:
+            assert mb.out is not None
+            rec = reconstruction_loss(modules["reverse"], mb.out.logits, mb.out.messages)
+            loss, stats["rec_loss"] = loss + weights[0] * rec, rec.detach()
+        if segments is not None:
+            logp, h_last = bc_log_probs(policy, segments)
+            bc = -logp.mean()
+            loss, stats["bc_loss"], stats["_bc_h_last"] = loss + weights[1] * bc, bc.detach(), h_last.detach()
+        return loss, stats
+
+    def advance(self, stats: dict[str, Tensor]) -> None:
+        """Carry the BC lanes' GRU states on to their next segments (truncated BPTT over the demos, §4.4)."""
+        if "_bc_h_last" in stats and self.bc is not None:
+            self.bc.carry(stats["_bc_h_last"])
 
 
 class Imitation:
@@ -57,13 +88,12 @@ class Imitation:
         bc: SegmentSampler | None = None,
         bc_weight: float = 0.0,
         disc_batch: int = 128,
-        compile: bool = False,
         absorbing: AbsorbingState | None = None,
         expert_absorbing_share: float = 0.0,
     ) -> None:
         """``expert`` samples demo transitions (None only for an untrained discriminator); ``generator`` shuffles
         the rollout's transitions; ``rec_weight`` λ1 needs ``reverse``; ``bc_weight`` λ2 > 0 needs ``bc``;
-        ``compile`` compiles L_R and the BC forward pass (algos/compile.py); ``absorbing`` turns on absorbing
+        ``absorbing`` turns on absorbing
         states, ``expert_absorbing_share`` being the demos' share of absorbing transitions (``absorbing_share``)."""
         if trainer.optimizer is not None and expert is None:
             raise TeamGailError("a trained discriminator needs demonstrations (an expert sampler).")
@@ -77,8 +107,8 @@ class Imitation:
         self.transform, self.reverse, self.rec_weight = transform, reverse, rec_weight
         self.bc, self.bc_weight, self.disc_batch = bc, bc_weight, disc_batch
         self.absorbing, self.expert_absorbing_share = absorbing, expert_absorbing_share
-        self._rec_loss = maybe_compile(reconstruction_loss, compile and rec_weight > 0)
-        self._bc_log_probs = maybe_compile(bc_log_probs, compile and bc_weight > 0)
+        self.terms = AuxTerms(reverse, rec_weight, bc, bc_weight) if rec_weight > 0 or bc_weight > 0 else None
+        """λ1·L_R + λ2·L_BC, added to L_PPO in each minibatch step (None when both weights are 0)."""
         self._sums: dict[str, Tensor] = {}
         self._counts: dict[str, int] = {}
 
@@ -103,25 +133,9 @@ class Imitation:
             stats |= self.absorbing.fit(self.expert_absorbing_share, absorbing_share(buf.terminated), steps)
         return stats
 
-    def extra_loss(self, mb: Minibatch) -> Tensor:
-        """λ1·L_R on ``mb.out`` (the minibatch's own forward pass) + λ2·L_BC on the next demo segments."""
-        loss = torch.zeros(())
-        if self.rec_weight > 0:
-            assert self.reverse is not None and mb.out is not None
-            rec = self._rec_loss(self.reverse, mb.out.logits, mb.out.messages)
-            self._record("rec_loss", rec)
-            loss = loss + self.rec_weight * rec
-        if self.bc_weight > 0:
-            assert self.bc is not None
-            bc = bc_loss(self.policy, self.bc, self._bc_log_probs)
-            self._record("bc_loss", bc)
-            loss = loss + self.bc_weight * bc
-        return loss
-
     def hooks(self) -> Hooks:
         """Keyword arguments for ``train_iteration`` (``extra_loss`` None when λ1 = λ2 = 0)."""
-        extra = self.extra_loss if self.rec_weight > 0 or self.bc_weight > 0 else None
-        return {"reward_fn": self.reward_fn, "on_rollout": self.on_rollout, "extra_loss": extra}
+        return {"reward_fn": self.reward_fn, "on_rollout": self.on_rollout, "extra_loss": self.terms}
 
     def pop_stats(self) -> dict[str, float]:
         """Means of the values recorded since the last call (imitation_reward, rec_loss, bc_loss)."""

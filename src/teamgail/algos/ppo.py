@@ -10,9 +10,9 @@ issue) plug in per minibatch through ``extra_loss``; they see the same forward p
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Any, NamedTuple, Protocol
 
 import torch
 import torch.nn.functional as F
@@ -20,6 +20,7 @@ from torch import Tensor, nn
 
 from teamgail.algos.returns import gae, next_values
 from teamgail.algos.rollout import RolloutBuffer
+from teamgail.algos.step import PopulationStep, stack_members
 from teamgail.errors import TeamGailError
 from teamgail.nn.critic import CentralCritic
 from teamgail.nn.policy import TeamPolicy, UnrollOut
@@ -99,8 +100,32 @@ class Minibatch(NamedTuple):
     """The policy's ``unroll`` on this minibatch with the current parameters (logits, messages)."""
 
 
-ExtraLoss = Callable[[Minibatch], Tensor]
-"""Adds a scalar loss per minibatch (e.g. λ1·L_R + λ2·L_BC); it may reuse ``minibatch.out``."""
+class ExtraLoss(Protocol):
+    """Loss terms added to L_PPO in every minibatch step (e.g. λ1·L_R + λ2·L_BC), differentiated with it.
+
+    ``loss`` runs inside the one compiled step (algos/step.py), so it must only use the modules it
+    is handed (the step swaps their parameters in) and the data in its arguments; ``batch`` draws
+    the step's own data before it (e.g. the next BC demo segments) and ``advance`` takes the step's
+    stats after it (e.g. to carry the BC GRU states on).
+    """
+
+    def modules(self) -> dict[str, nn.Module]:
+        """Trainable modules the terms own (e.g. the reverse model), optimised by the same Adam."""
+        ...
+
+    def batch(self) -> Any:
+        """The data of the next step's terms (None if they need none)."""
+        ...
+
+    def loss(
+        self, policy: TeamPolicy, modules: nn.ModuleDict, mb: Minibatch, batch: Any
+    ) -> tuple[Tensor, dict[str, Tensor]]:
+        """(scalar loss, stats) on the minibatch (``mb.out`` is the policy's forward pass on it)."""
+        ...
+
+    def advance(self, stats: dict[str, Tensor]) -> None:
+        """After a step: consume what ``loss`` handed back in ``stats`` (keys starting with ``_``)."""
+        ...
 
 
 def to_segments(x: Tensor, length: int) -> Tensor:
@@ -156,66 +181,116 @@ def ppo_loss(
     return loss, stats, mb._replace(out=out)
 
 
-LossFn = Callable[[TeamPolicy, CentralCritic, Minibatch, PPOConfig], tuple[Tensor, dict[str, Tensor], Minibatch]]
-"""``ppo_loss``'s signature."""
+class PPOObjective(nn.Module):
+    """L_PPO (+ the extra terms) of a minibatch as one module, so ``make_step`` differentiates it functionally.
+
+    Its parameters are the policy's, the critic's and the extra terms' modules (each once): the
+    one Adam of DESIGN "Losses".
+    """
+
+    def __init__(self, policy: TeamPolicy, critic: CentralCritic, cfg: PPOConfig, extra: ExtraLoss | None) -> None:
+        super().__init__()
+        self.policy, self.critic, self.cfg, self.extra = policy, critic, cfg, extra
+        self.extras = nn.ModuleDict({} if extra is None else extra.modules())
+
+    def forward(self, mb: Minibatch, extra_batch: Any) -> tuple[Tensor, dict[str, Tensor]]:
+        """(L_PPO + extra loss, stats) of a minibatch; ``extra_batch`` is the extra terms' ``batch()``."""
+        loss, stats, mb = ppo_loss(self.policy, self.critic, mb, self.cfg)
+        if self.extra is not None:
+            extra, extra_stats = self.extra.loss(self.policy, self.extras, mb, extra_batch)
+            loss = loss + extra
+            stats = {**stats, **extra_stats, "extra_loss": extra.detach()}
+        return loss, stats
+
+
+def _minibatch(seg: dict[str, Any], adv: Tensor, ret: Tensor, idx: Tensor) -> Minibatch:
+    """Segments ``idx`` of a rollout cut by ``to_segments`` (``seg``: obs, actions, old_logp, starts, h0)."""
+    return Minibatch(
+        obs={k: v[:, idx] for k, v in seg["obs"].items()},
+        actions=seg["actions"][:, idx],
+        old_logp=seg["old_logp"][:, idx],
+        advantages=adv[:, idx],
+        returns=ret[:, idx],
+        starts=seg["starts"][:, idx],
+        h0=seg["h0"][idx],
+        segments=idx,
+    )
+
+
+def _segments(buf: RolloutBuffer) -> dict[str, Any]:
+    length = buf.segment_length
+    return {
+        "obs": {k: to_segments(v, length) for k, v in buf.obs.items()},
+        "actions": to_segments(buf.actions, length),
+        "old_logp": to_segments(buf.logp, length),
+        "starts": to_segments(buf.starts, length),
+        "h0": buf.h_seg.reshape(-1, *buf.h_seg.shape[2:]),  # [S, N, H], same s = k·E + e order
+    }
 
 
 def ppo_update(
-    policy: TeamPolicy,
-    critic: CentralCritic,
-    optimizer: torch.optim.Optimizer,
-    params: Sequence[nn.Parameter],
-    buf: RolloutBuffer,
-    rewards: Tensor,
-    cfg: PPOConfig,
-    generator: torch.Generator,
-    extra_loss: ExtraLoss | None = None,
-    loss_fn: LossFn = ppo_loss,
-) -> dict[str, float]:
-    """``cfg.epochs`` passes of shuffled B-segment minibatches over the rollout; returns mean stats.
+    step: PopulationStep,
+    objectives: Sequence[PPOObjective],
+    bufs: Sequence[RolloutBuffer],
+    rewards: Sequence[Tensor],
+    generators: Sequence[torch.Generator],
+) -> list[dict[str, float]]:
+    """``cfg.epochs`` passes of shuffled B-segment minibatches over each member's rollout; each member's mean stats.
 
-    ``loss_fn`` replaces ``ppo_loss`` (e.g. its compiled form, algos/compile.py). With
-    ``cfg.target_kl`` the passes stop at the first minibatch whose KL exceeds it, without stepping on
-    it; ``ppo_updates`` counts the steps taken (epochs × minibatches without a stop).
+    ``step`` updates all K members at once (``PopulationStep`` over ``objectives``; a single run is
+    K = 1): each member draws its own minibatches with its own generator, exactly as it would alone.
+    With ``cfg.target_kl`` a member stops at its first minibatch whose KL exceeds it, without
+    stepping on it (a gradient-free forward pass checks first); the others go on. ``ppo_updates``
+    counts the steps each member took (epochs × minibatches without a stop).
     """
-    seg = buf.segment_length
-    obs = {k: to_segments(v, seg) for k, v in buf.obs.items()}
-    actions, old_logp, starts = (to_segments(x, seg) for x in (buf.actions, buf.logp, buf.starts))
-    h0 = buf.h_seg.reshape(-1, *buf.h_seg.shape[2:])  # [S, N, H], same s = k·E + e order
-    n_seg, b = h0.shape[0], cfg.batch_segments
-    totals: dict[str, Tensor] = {}
-    updates, stopped = 0, False
+    cfg = objectives[0].cfg
+    k_members = len(objectives)
+    segs = [_segments(buf) for buf in bufs]
+    n_seg, b = segs[0]["h0"].shape[0], cfg.batch_segments
+    totals: list[dict[str, Tensor]] = [{} for _ in objectives]
+    updates = [0] * k_members
+    active = torch.ones(k_members, dtype=torch.bool)
+    extra_batches: list[Any] = [None] * k_members
     for _ in range(cfg.epochs):
-        if stopped:
+        if not active.any():
             break
-        adv, ret = compute_advantages(critic, buf, rewards, cfg)  # current critic at every epoch (DESIGN)
-        adv, ret = to_segments(adv, seg), to_segments(ret, seg)
-        perm = torch.randperm(n_seg, generator=generator)
+        # GAE with each member's current critic at every epoch (DESIGN), then its own shuffle.
+        advs = [compute_advantages(o.critic, buf, r, o.cfg) for o, buf, r in zip(objectives, bufs, rewards)]
+        cut = [
+            (to_segments(a, buf.segment_length), to_segments(r, buf.segment_length)) for (a, r), buf in zip(advs, bufs)
+        ]
+        # A stopped member draws nothing more from its generator, as it would alone (it placeholds with arange).
+        perms = [torch.randperm(n_seg, generator=g) if on else torch.arange(n_seg) for g, on in zip(generators, active)]
+        step.begin()
         for i in range(0, n_seg, b):
-            idx = perm[i : i + b]
-            mb = Minibatch(
-                obs={k: v[:, idx] for k, v in obs.items()},
-                actions=actions[:, idx],
-                old_logp=old_logp[:, idx],
-                advantages=adv[:, idx],
-                returns=ret[:, idx],
-                starts=starts[:, idx],
-                h0=h0[idx],
-                segments=idx,
-            )
-            loss, stats, mb = loss_fn(policy, critic, mb, cfg)
-            if cfg.target_kl is not None and float(stats["approx_kl"]) > cfg.target_kl:
-                stopped = True  # the policy has moved far enough from the one that collected the rollout
+            mbs = [_minibatch(sg, adv, ret, perm[i : i + b]) for sg, (adv, ret), perm in zip(segs, cut, perms)]
+            if cfg.target_kl is not None:
+                step.end()  # the checks run on the members' current parameters
+                for k, (o, mb) in enumerate(zip(objectives, mbs)):
+                    with torch.no_grad():
+                        kl = float(ppo_loss(o.policy, o.critic, mb, cfg)[1]["approx_kl"]) if active[k] else 0.0
+                    if kl > cfg.target_kl:
+                        active[k] = False  # it has moved far enough from the policy that collected its rollout
+                step.begin()
+            if not active.any():
                 break
-            if extra_loss is not None:
-                extra = extra_loss(mb)
-                loss = loss + extra
-                stats["extra_loss"] = extra.detach()
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            stats["grad_norm"] = nn.utils.clip_grad_norm_(params, cfg.max_grad_norm, foreach=True)
-            optimizer.step()
-            for k, v in stats.items():
-                totals[k] = totals[k] + v if k in totals else v
-            updates += 1
-    return {**{k: float(v) / updates for k, v in totals.items()}, "ppo_updates": float(updates)}
+            for k, o in enumerate(objectives):  # a stopped member's sampler is not advanced: it repeats its batch
+                if active[k] and o.extra is not None:
+                    extra_batches[k] = o.extra.batch()
+            batch = stack_members(mbs), None if objectives[0].extra is None else stack_members(extra_batches)
+            stats = step(*batch, active=active.clone())
+            for k, o in enumerate(objectives):
+                if not active[k]:
+                    continue
+                mine = {key: v[k] for key, v in stats.items()}
+                if o.extra is not None:
+                    o.extra.advance(mine)
+                for key, v in mine.items():
+                    if not key.startswith("_"):
+                        totals[k][key] = totals[k][key] + v if key in totals[k] else v
+                updates[k] += 1
+        step.end()
+    return [
+        {**{key: float(v) / max(n, 1) for key, v in tot.items()}, "ppo_updates": float(n)}
+        for tot, n in zip(totals, updates)
+    ]

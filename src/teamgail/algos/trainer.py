@@ -4,17 +4,20 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import TypedDict
 
 import numpy as np
 import torch
 from torch import Tensor, nn
 
-from teamgail.algos.compile import maybe_compile
+from teamgail.algos.compile import check_compiler
 from teamgail.algos.normalize import ReturnNormalizer
-from teamgail.algos.ppo import ExtraLoss, LossFn, PPOConfig, ppo_loss, ppo_update
+from teamgail.algos.ppo import ExtraLoss, PPOConfig, PPOObjective, ppo_update
 from teamgail.algos.rollout import RolloutBuffer, RolloutCarry, collect_rollout, rollout_length, start_carry
+from teamgail.algos.step import PopulationStep
 from teamgail.envs.base import BatchedEnv
+from teamgail.errors import TeamGailError
 from teamgail.nn.critic import CentralCritic
 from teamgail.nn.policy import TeamPolicy
 
@@ -50,8 +53,101 @@ class Learner:
     """Iterations done."""
     env_steps: int = 0
     """Transitions collected so far."""
-    loss_fn: LossFn = ppo_loss
-    """The minibatch loss: ``ppo_loss`` or its compiled form (not state: rebuilt, not checkpointed)."""
+    compile: bool = False
+    """``torch.compile`` the minibatch step (how the run executes, not what it computes; not checkpointed)."""
+    _alone: dict[int, Population] = field(default_factory=dict, repr=False)
+    """The population of this learner alone, per extra-loss object (by id), built on first use (not state)."""
+
+    def alone(self, hooks: Hooks) -> Population:
+        """This learner as a population of one with ``hooks`` (built once per extra loss)."""
+        key = id(hooks.get("extra_loss"))
+        if key not in self._alone:
+            self._alone[key] = Population([Member(self, hooks)], compile=self.compile)
+        self._alone[key].members[0].hooks = hooks
+        return self._alone[key]
+
+
+class Hooks(TypedDict, total=False):
+    """Keyword arguments of ``train_iteration`` that plug an imitation objective into PPO."""
+
+    reward_fn: RewardFn | None
+    """The per-step reward instead of the env's (e.g. the discriminator's)."""
+    on_rollout: RolloutHook | None
+    """Work on the fresh rollout before PPO (the discriminator steps)."""
+    extra_loss: ExtraLoss | None
+    """Loss terms added to L_PPO in each minibatch step (reconstruction, online BC)."""
+
+
+@dataclass
+class Member:
+    """One run of a population: its learner and its imitation hooks."""
+
+    learner: Learner
+    hooks: Hooks
+
+
+class Population:
+    """K runs sharing env and network shapes, trained together: each member collects, rewards and trains its
+    discriminator as it would alone; the PPO minibatch steps of all members are one batched program."""
+
+    def __init__(self, members: Sequence[Member], compile: bool = False) -> None:
+        first = members[0].learner
+        for m in members:
+            lrn = m.learner
+            if (lrn.cfg.rollout_steps, lrn.cfg.segment_length, lrn.cfg.batch_segments, lrn.cfg.epochs) != (
+                first.cfg.rollout_steps,
+                first.cfg.segment_length,
+                first.cfg.batch_segments,
+                first.cfg.epochs,
+            ) or lrn.env.num_envs != first.env.num_envs:
+                raise TeamGailError("the members of a population need the same rollout, segment and minibatch shape.")
+        self.members = list(members)
+        self.objectives = [
+            PPOObjective(m.learner.policy, m.learner.critic, m.learner.cfg, m.hooks.get("extra_loss")) for m in members
+        ]
+        optimizers = [m.learner.optimizer for m in members]
+        try:
+            self.step = PopulationStep(self.objectives, optimizers, first.cfg.max_grad_norm, compile)
+        except ValueError as err:
+            raise TeamGailError(f"these runs cannot train as one population: {err}") from None
+
+    def iteration(self) -> list[dict[str, float]]:
+        """One training iteration of every member; each member's stats (as ``train_iteration`` returns them)."""
+        t0 = time.perf_counter()
+        collected = [_collect(m.learner, m.hooks) for m in self.members]
+        t_collect = time.perf_counter()
+        learners = [m.learner for m in self.members]
+        ppo_stats = ppo_update(
+            self.step,
+            self.objectives,
+            [c[0] for c in collected],
+            [c[1] for c in collected],
+            [lrn.generator for lrn in learners],
+        )
+        t_end = time.perf_counter()
+        out = []
+        for lrn, (buf, _, hook_stats, t_hooks), stats in zip(learners, collected, ppo_stats):
+            lrn.iteration += 1
+            lrn.env_steps += buf.num_steps
+            lengths = buf.episode_length
+            out.append(
+                {
+                    "iteration": float(lrn.iteration),
+                    "env_steps": float(lrn.env_steps),
+                    "episodes": float(lengths.size),
+                    "mean_episode_length": float(lengths.mean()) if lengths.size else float("nan"),
+                    "success_rate": float(buf.episode_success.mean()) if lengths.size else float("nan"),
+                    "env_reward": float(buf.rewards.mean()),
+                    "reward_std": float(lrn.normalizer.std),
+                    **hook_stats,
+                    **stats,
+                    # Per member: its own collection, its share of the batched update, and its discriminator work.
+                    "time_collect": (t_collect - t0) / len(learners) - t_hooks,
+                    "time_update": (t_end - t_collect) / len(learners) + t_hooks,
+                    "time_iteration": (t_end - t0) / len(learners),
+                }
+            )
+        return out
 
 
 def make_learner(
@@ -63,7 +159,7 @@ def make_learner(
     extra_modules: Sequence[nn.Module] = (),
     compile: bool = False,
 ) -> Learner:
-    """One Adam over policy + critic + ``extra_modules``; seeded env and sampler; ``compile``: compiled ppo_loss."""
+    """One Adam over policy + critic + ``extra_modules``; seeded env and sampler; ``compile``: compiled steps."""
     rollout_length(cfg.rollout_steps, env.num_envs, cfg.segment_length)  # fail early on a bad shape
     # Unique parameters in a fixed order (a module shared by two roles is optimised once).
     params = list({id(p): p for m in (policy, critic, *extra_modules) for p in m.parameters()}.values())
@@ -72,8 +168,29 @@ def make_learner(
     generator = torch.Generator().manual_seed(seed)
     carry = start_carry(env, policy, seed)
     normalizer = ReturnNormalizer(cfg.gamma)
-    loss_fn = maybe_compile(ppo_loss, compile)
-    return Learner(env, policy, critic, cfg, params, optimizer, normalizer, carry, generator, loss_fn=loss_fn)
+    if compile:
+        check_compiler()  # fail before the run starts, not at the first update
+    return Learner(env, policy, critic, cfg, params, optimizer, normalizer, carry, generator, compile=compile)
+
+
+def _collect(learner: Learner, hooks: Hooks) -> tuple[RolloutBuffer, Tensor, dict[str, float], float]:
+    """Steps 1-4 of an iteration: rollout, rewards, normalisation, hooks; (buffer, rewards, hook stats, hook time)."""
+    cfg = learner.cfg
+    # 1. Collect rollout_steps transitions from E copies; GRU states carried, stored per segment start.
+    buf, learner.carry = collect_rollout(
+        learner.env, learner.policy, learner.carry, cfg.rollout_steps, learner.generator, cfg.segment_length
+    )
+    # 2. Rewards: the environment's, or a learned one (the discriminator's in GAIL runs), without grad.
+    reward_fn, on_rollout = hooks.get("reward_fn"), hooks.get("on_rollout")
+    with torch.no_grad():
+        rewards = buf.rewards if reward_fn is None else reward_fn(buf)
+    # 3. Normalise by the running std of the discounted return (reset at episode ends, no mean shift).
+    if cfg.normalize_rewards:
+        rewards = learner.normalizer(rewards, buf.done)
+    # 4. Work on the fresh rollout before PPO, e.g. the discriminator steps (DESIGN step 3).
+    t0 = time.perf_counter()
+    hook_stats = on_rollout(buf) if on_rollout is not None else {}
+    return buf, rewards, hook_stats, time.perf_counter() - t0
 
 
 def train_iteration(
@@ -82,49 +199,10 @@ def train_iteration(
     extra_loss: ExtraLoss | None = None,
     on_rollout: RolloutHook | None = None,
 ) -> dict[str, float]:
-    """One iteration; returns its stats (episode stats are those of episodes finished in this rollout)."""
-    cfg, t0 = learner.cfg, time.perf_counter()
-    policy, critic, gen = learner.policy, learner.critic, learner.generator
-
-    # 1. Collect rollout_steps transitions from E copies; GRU states carried, stored per segment start.
-    buf, learner.carry = collect_rollout(learner.env, policy, learner.carry, cfg.rollout_steps, gen, cfg.segment_length)
-    t_collect = time.perf_counter()
-
-    # 2. Rewards: the environment's, or a learned one (the discriminator's in GAIL runs), without grad.
-    with torch.no_grad():
-        rewards = buf.rewards if reward_fn is None else reward_fn(buf)
-
-    # 3. Normalise by the running std of the discounted return (reset at episode ends, no mean shift).
-    if cfg.normalize_rewards:
-        rewards = learner.normalizer(rewards, buf.done)
-
-    # 4. Work on the fresh rollout before PPO, e.g. the discriminator steps (DESIGN step 3).
-    hook_stats = on_rollout(buf) if on_rollout is not None else {}
-
-    # 5. PPO epochs over shuffled minibatches of B segments, GAE recomputed with the current critic.
-    ppo_stats = ppo_update(
-        policy, critic, learner.optimizer, learner.params, buf, rewards, cfg, gen, extra_loss, learner.loss_fn
-    )
-
-    # 6. Stats: the thesis metric is the mean number of steps per finished episode.
-    learner.iteration += 1
-    learner.env_steps += buf.num_steps
-    lengths = buf.episode_length
-    t_end = time.perf_counter()
-    return {
-        "iteration": float(learner.iteration),
-        "env_steps": float(learner.env_steps),
-        "episodes": float(lengths.size),
-        "mean_episode_length": float(lengths.mean()) if lengths.size else float("nan"),
-        "success_rate": float(buf.episode_success.mean()) if lengths.size else float("nan"),
-        "env_reward": float(buf.rewards.mean()),
-        "reward_std": float(learner.normalizer.std),
-        **hook_stats,
-        **ppo_stats,
-        "time_collect": t_collect - t0,
-        "time_update": t_end - t_collect,
-        "time_iteration": t_end - t0,
-    }
+    """One iteration: collect → reward → normalise → hooks → PPO epochs → stats (episode stats are those of
+    episodes finished in this rollout); a population of one, so it computes what a population member does."""
+    hooks: Hooks = {"reward_fn": reward_fn, "extra_loss": extra_loss, "on_rollout": on_rollout}
+    return learner.alone(hooks).iteration()[0]
 
 
 def train_rl(

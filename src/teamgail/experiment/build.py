@@ -6,8 +6,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from teamgail.algos.imitation import Hooks, Imitation
-from teamgail.algos.trainer import Learner, make_learner
+from teamgail.algos.imitation import Imitation
+from teamgail.algos.trainer import Hooks, Learner, make_learner
 from teamgail.data.dataset import Demonstrations
 from teamgail.data.samplers import demo_sampler, segment_sampler
 from teamgail.discriminators import DiscriminatorTrainer, make_discriminator, make_reward_fn
@@ -149,7 +149,6 @@ def build_imitation(
         bc=bc,
         bc_weight=cfg.online_bc_weight,
         disc_batch=im.disc_batch,
-        compile=cfg.compile,
         absorbing=absorbing,
         expert_absorbing_share=share,
     )
@@ -160,4 +159,4 @@ class EnvRewardBC(Imitation):
 
     def hooks(self) -> Hooks:
         """Only ``extra_loss`` (None without online BC, e.g. bc pretrain)."""
-        return {"reward_fn": None, "on_rollout": None, "extra_loss": self.extra_loss if self.bc_weight > 0 else None}
+        return {"reward_fn": None, "on_rollout": None, "extra_loss": self.terms if self.bc_weight > 0 else None}

@@ -19,19 +19,13 @@ or an iteration is numerically unhealthy (``health.NumericalError``); docs/relia
 
 from __future__ import annotations
 
-import csv
 import dataclasses
-import io
 import json
-import math
 import os
 import re
 import sys
-import time
 from pathlib import Path
 from typing import Any
-
-from torch import nn
 
 from teamgail.algos.bc import bc_pretrain
 from teamgail.algos.imitation import Hooks, Imitation
@@ -40,25 +34,28 @@ from teamgail.atomic import write_text
 from teamgail.data.dataset import Demonstrations, load_demonstrations, save_demonstrations
 from teamgail.data.merge import load_demo_files
 from teamgail.errors import TeamGailError
-from teamgail.experiment.best import best_eval_row, restore_best_file, score
-from teamgail.experiment.build import build_env, build_run, demo_spec
-from teamgail.experiment.checkpoint import (
-    best_state,
-    load_checkpoint,
-    restore_run,
-    restored_best,
-    run_state,
-    save_checkpoint,
-)
+from teamgail.experiment.build import build_run, demo_spec
+from teamgail.experiment.checkpoint import load_checkpoint, restore_run, restored_best
 from teamgail.experiment.config import TrainConfig, load_config, resolve, to_dict
-from teamgail.experiment.evaluate import evaluate_policy
-from teamgail.experiment.health import HealthMonitor, NumericalError
 from teamgail.experiment.lock import run_lock
 from teamgail.experiment.preflight import check_fresh_run
-from teamgail.progress import progress_bar
+from teamgail.experiment.recorder import TIMING_PREFIX, MetricsFile, RunRecorder, evaluate, summarize_run
 
-TIMING_PREFIX = "time_"
-EVAL_KEYS = ("eval_mean_steps", "eval_std_steps", "eval_success_rate", "eval_mean_return")
+# MetricsFile, TIMING_PREFIX, evaluate and summarize_run live in recorder.py; run.py re-exports them.
+__all__ = [
+    "TIMING_PREFIX",
+    "MetricsFile",
+    "RunWriteError",
+    "default_run_dir",
+    "demonstrations",
+    "evaluate",
+    "make_run_dir",
+    "pretrain_lr",
+    "resume",
+    "setup_run",
+    "summarize_run",
+    "train",
+]
 
 
 class RunWriteError(TeamGailError):
@@ -83,7 +80,7 @@ def train(
     if (run_dir / "config.json").exists():
         raise TeamGailError(f"run directory {run_dir} already holds a run; resume it with --resume or pick --out.")
     cfg = check_fresh_run(cfg)  # every refusal before the run directory is written
-    _make_dir(run_dir)
+    make_run_dir(run_dir)
     with run_lock(run_dir):
         if (run_dir / "config.json").exists():  # another process started this run meanwhile
             raise TeamGailError(f"run directory {run_dir} already holds a run; resume it with --resume or pick --out.")
@@ -186,7 +183,8 @@ def setup_run(cfg: TrainConfig, run_dir: Path, state: dict[str, Any] | None = No
     return learner, imitation
 
 
-def _make_dir(run_dir: Path) -> None:
+def make_run_dir(run_dir: Path) -> None:
+    """Create ``run_dir`` (and its parents), or say in one sentence why it cannot be a run directory."""
     if run_dir.exists() and not run_dir.is_dir():
         raise TeamGailError(f"run directory {run_dir} is a file; pick another --out.")
     try:
@@ -244,144 +242,14 @@ def _loop(
     progress: bool,
     best_record: dict[str, Any] | None,
 ) -> dict[str, Any]:
-    from torch.utils.tensorboard import SummaryWriter
-    assert cfg.iterations is not None
-    start = learner.iteration
-    metrics = MetricsFile(run_dir / "metrics.csv", keep_until=start)
-    writer = SummaryWriter(str(run_dir / "tb"), purge_step=start + 1)
-    bar = progress_bar(cfg.iterations, f"{cfg.env} {cfg.method}", "it", initial=start, enabled=progress)
-    t0, last_eval, metric = time.perf_counter(), float("nan"), cfg.best_metric
-    if best_record is not None:  # a resume: best.pt must be the kept iterations' best, not the dropped ones'
-        restore_best_file(run_dir / "best.pt", best_record)
-        best = score(best_record, metric)
-    else:  # a fresh run, or a checkpoint from before best records were kept in it
-        kept_best = best_eval_row(MetricsFile.read(run_dir / "metrics.csv"), metric)  # a resume repeats the rest
-        best = score(kept_best, metric) if kept_best else math.inf
-    best = math.inf if math.isnan(best) else best  # a record from before this metric was logged
+    recorder = RunRecorder(cfg, run_dir, learner, imitation, best_record, progress=progress)
     hooks: Hooks = {} if imitation is None else imitation.hooks()
-    health, saved = HealthMonitor(), start
-    modules: dict[str, nn.Module | None] = {"policy": learner.policy, "critic": learner.critic}
-    if imitation is not None:
-        modules.update(discriminator=imitation.trainer.disc, reverse=imitation.reverse)
     try:
-        while learner.iteration < cfg.iterations:
-            stats = train_iteration(learner, **hooks)
-            if imitation is not None:
-                stats.update(imitation.pop_stats())
-            it = learner.iteration
-            problem = health.check(stats, modules)
-            if problem is not None:  # before eval and checkpoint: the file on disk stays the last healthy state
-                metrics.append(stats)  # the faulty row stays visible in metrics.csv; a resume drops it
-                kept = f"its last checkpoint (iteration {saved})" if saved else "no checkpoint (none was written yet)"
-                raise NumericalError(f"iteration {it}: {problem}; the run stopped and keeps {kept}.")
-            if it % cfg.eval_every == 0 or it == cfg.iterations:
-                stats.update(evaluate(cfg, learner, it))
-                last_eval = stats["eval_mean_steps"]
-                if score(stats, metric) < best:  # strictly: the earliest of equal evaluations is kept; NaN never wins
-                    best_record = best_state(learner, last_eval, stats.get("eval_mean_return", math.nan))
-                    save_checkpoint(run_dir / "best.pt", best_record)
-                    best = score(stats, metric)
-            metrics.append(stats)
-            for k, v in stats.items():
-                if k != "iteration" and math.isfinite(v):
-                    writer.add_scalar(k, v, it)
-            if it % cfg.checkpoint_every == 0 or it == cfg.iterations:
-                writer.flush()
-                save_checkpoint(run_dir / "checkpoint.pt", run_state(learner, imitation, best_record))
-                saved = it
-            sps = (stats["env_steps"] / it) / max(1e-9, stats["time_iteration"])
-            bar.set_postfix(env_steps_s=f"{sps:,.0f}", eval_steps=f"{last_eval:.2f}")
-            bar.update(1)
+        while not recorder.finished:
+            recorder.record(train_iteration(learner, **hooks))
     finally:
-        bar.close()
-        writer.close()
-    summary = summarize_run(cfg, run_dir, time.perf_counter() - t0)
-    write_text(run_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
-    return summary
-
-
-def evaluate(cfg: TrainConfig, learner: Learner, iteration: int) -> dict[str, float]:
-    """Evaluate on fresh copies seeded from (seed, iteration), so training's generators are untouched."""
-    eval_seed = 1_000_003 * (cfg.seed + 1) + iteration
-    env = build_env(cfg, min(cfg.eval_episodes, 100), eval_seed)
-    stats = evaluate_policy(learner.policy, env, cfg.eval_episodes, eval_seed, greedy=cfg.eval_greedy)
-    return {
-        "eval_mean_steps": stats.mean,
-        "eval_std_steps": stats.std,
-        "eval_success_rate": stats.success_rate,
-        "eval_mean_return": stats.mean_return,
-    }
-
-
-def summarize_run(cfg: TrainConfig, run_dir: Path, wall: float) -> dict[str, Any]:
-    """Final and best evaluation, budget used, from metrics.csv."""
-    rows = MetricsFile.read(run_dir / "metrics.csv")
-    evals = [r for r in rows if r.get("eval_mean_steps") not in (None, "")]
-    last = rows[-1] if rows else {}
-    final = evals[-1] if evals else {}
-    best = best_eval_row(rows, cfg.best_metric)
-    return {
-        "env": cfg.env,
-        "method": cfg.method,
-        "seed": cfg.seed,
-        "iterations": int(float(last.get("iteration", 0))),
-        "env_steps": int(float(last.get("env_steps", 0))),
-        "final_eval_mean_steps": float(final.get("eval_mean_steps", "nan")),
-        "final_eval_success_rate": float(final.get("eval_success_rate", "nan")),
-        "final_eval_mean_return": float(final.get("eval_mean_return") or "nan"),
-        "best_metric": cfg.best_metric,
-        "best_eval_mean_steps": float(best.get("eval_mean_steps", "nan")),
-        "best_eval_mean_return": float(best.get("eval_mean_return") or "nan"),
-        "best_eval_iteration": int(float(best.get("iteration", 0))),
-        "wall_seconds_last_session": wall,
-        "run_dir": str(run_dir),
-    }
-
-
-class MetricsFile:
-    """metrics.csv: a header fixed by the first row, one line appended (and flushed) per iteration.
-
-    On resume the file is rewritten atomically with only the rows up to the checkpoint's
-    iteration, so a run killed between a checkpoint and the next never duplicates rows.
-    """
-
-    def __init__(self, path: Path, keep_until: int) -> None:
-        self.path = path
-        rows = [r for r in self.read(path) if int(float(r["iteration"])) <= keep_until]
-        self.fields: list[str] | None = list(rows[0]) if rows else None
-        if rows or path.exists():
-            buf = io.StringIO()
-            if rows:
-                w = csv.DictWriter(buf, fieldnames=list(rows[0]))
-                w.writeheader()
-                w.writerows(rows)
-            write_text(path, buf.getvalue())
-
-    @staticmethod
-    def read(path: Path) -> list[dict[str, str]]:
-        """All complete rows (a torn last line from a crash is dropped)."""
-        if not path.exists():
-            return []
-        text = Path(path).read_text()
-        # Every row is written with its line end, so text after the last one is a torn write whose last
-        # field may be cut short yet still parse; it is dropped rather than trusted.
-        text = text[: text.rfind("\n") + 1]
-        reader = csv.DictReader(io.StringIO(text, newline=""))
-        rows = [r for r in reader if None not in r.values() and None not in r]
-        return [r for r in rows if r.get("iteration") not in (None, "")]
-
-    def append(self, stats: dict[str, float]) -> None:
-        """Append one iteration's stats (eval columns blank when not evaluated)."""
-        if self.fields is None:
-            self.fields = list(stats) + [k for k in EVAL_KEYS if k not in stats]
-            with open(self.path, "w", newline="") as f:
-                csv.DictWriter(f, fieldnames=self.fields).writeheader()
-        with open(self.path, "a", newline="") as f:
-            csv.DictWriter(f, fieldnames=self.fields, extrasaction="ignore").writerow(
-                {k: repr(stats[k]) if k in stats else "" for k in self.fields}
-            )
-            f.flush()
-            os.fsync(f.fileno())
+        recorder.close()
+    return recorder.summarize()
 
 
 def run_config(path: Path, run_dir: Path | None = None, progress: bool = False, compile: bool = False) -> dict:

@@ -8,7 +8,6 @@ recurrent: the inputs are the agents' current observations only.
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 
 from teamgail.nn.policy import init_parameters
@@ -71,7 +70,9 @@ class CentralCritic(nn.Module):
         for c in self.spec.classes:
             a = actions[..., self.spec.class_slices[c.name]]
             o = obs[c.name]
-            blocks.append(torch.cat([o, F.one_hot(a, c.n_actions).to(o.dtype)], dim=-1).flatten(-2))
+            # one-hot by comparison: F.one_hot checks its values (data-dependent), which vmap cannot batch.
+            onehot = (a.unsqueeze(-1) == torch.arange(c.n_actions, device=a.device)).to(o.dtype)
+            blocks.append(torch.cat([o, onehot], dim=-1).flatten(-2))
         team = torch.cat(blocks, dim=-1)  # [..., sum_j (O_j + A_j)]
         values = [mlp(team[..., getattr(self, f"_idx_{name}")]) for name, mlp in self.mlps.items()]
         return torch.cat(values, dim=-2).squeeze(-1)

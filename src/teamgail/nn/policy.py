@@ -106,9 +106,27 @@ def _encode(net: _ClassNet, o: Tensor) -> Tensor:
     return torch.relu(net.enc(o))
 
 
+def _gates_in(net: _ClassNet, x: Tensor) -> Tensor:
+    """The GRU's input projection ``W_ih x + b_ih`` [..., 3H]: one matmul for all steps of a segment at once."""
+    return F.linear(x, net.gru.weight_ih, net.gru.bias_ih)
+
+
+def _recur_gates(net: _ClassNet, gi: Tensor, h: Tensor) -> Tensor:
+    """One ``nn.GRUCell`` step from its input projection ``gi`` [..., 3H] and state h [..., H] (gates r, z, n).
+
+    Written out (rather than calling the cell) so the input projection of a whole segment is one
+    matmul, and so the step has no 2-D-only kernel: it batches under ``torch.func.vmap`` (populations).
+    """
+    gh = F.linear(h, net.gru.weight_hh, net.gru.bias_hh)
+    i_r, i_z, i_n = gi.chunk(3, dim=-1)
+    h_r, h_z, h_n = gh.chunk(3, dim=-1)
+    r, z = torch.sigmoid(i_r + h_r), torch.sigmoid(i_z + h_z)
+    n = torch.tanh(i_n + r * h_n)
+    return n + z * (h - n)  # = (1 - z) n + z h
+
+
 def _recur(net: _ClassNet, x: Tensor, h: Tensor) -> Tensor:
-    # GRUCell wants 2-D input: fold the batch (and, when shared, the class's agents) into one axis.
-    return net.gru(x.reshape(-1, x.shape[-1]), h.reshape(-1, h.shape[-1])).reshape(h.shape)
+    return _recur_gates(net, _gates_in(net, x), h)
 
 
 def _message(net: _ClassNet, h: Tensor) -> Tensor:
@@ -208,18 +226,14 @@ class TeamPolicy(nn.Module):
         because only the GRU is sequential.
         """
         groups = self._groups()
-        xs = [g.map(_encode, obs_seq[name]) for name, g in zip(self._names, groups)]
+        gis = [g.map(_gates_in, g.map(_encode, obs_seq[name])) for name, g in zip(self._names, groups)]
         hs = [h0[:, sl] for sl in self._slices]
+        # No data-dependent branch on ``starts`` (the compiled step fuses the multiply; vmap needs no branch).
         keep = (~starts).to(h0.dtype)[:, :, None, None]
-        # Skipping the multiply where no segment starts saves ops in eager mode; a compiled graph
-        # fuses it instead, and a data-dependent branch would break the graph.
-        compiling = torch.compiler.is_compiling()
-        any_start = [True] * starts.shape[0] if compiling else starts.any(dim=1).tolist()
         outs: list[list[Tensor]] = [[] for _ in groups]
         for t in range(starts.shape[0]):
             for k, g in enumerate(groups):
-                hk = hs[k] * keep[t] if any_start[t] else hs[k]
-                hs[k] = g.map(_recur, xs[k][t], hk)
+                hs[k] = g.map(_recur_gates, gis[k][t], hs[k] * keep[t])
                 outs[k].append(hs[k])
         h_seq = torch.cat([torch.stack(o) for o in outs], dim=2)  # [L, B, N, H]
         logits, m = self._readout(h_seq, groups)

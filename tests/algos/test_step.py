@@ -1,0 +1,125 @@
+"""The population step: each member's update is exactly clip_grad_norm_ + torch.optim.Adam, in its optimiser's state."""
+
+from __future__ import annotations
+
+import copy
+
+import pytest
+import torch
+from torch import Tensor, nn
+
+from teamgail.algos.step import PopulationStep, stack_members
+
+
+class _Regression(nn.Module):
+    """A two-layer MLP whose forward is (MSE loss, stats) on (x, y): the population step's module contract."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.net = nn.Sequential(nn.Linear(4, 8), nn.Tanh(), nn.Linear(8, 2))
+
+    def forward(self, x: Tensor, y: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
+        loss = (self.net(x) - y).pow(2).mean()
+        return loss, {"loss": loss.detach(), "_out": self.net(x).detach()}
+
+
+def _data(seed: int) -> tuple[Tensor, Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    return torch.randn(16, 4, generator=g) * 3, torch.randn(16, 2, generator=g) * 3
+
+
+def _reference(model: _Regression, opt: torch.optim.Adam, max_norm: float, x: Tensor, y: Tensor) -> float:
+    loss, _ = model(x, y)
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    norm = nn.utils.clip_grad_norm_(model.parameters(), max_norm)
+    opt.step()
+    return float(norm)
+
+
+def _assert_same(ours: nn.Module, opt: torch.optim.Adam, ref: nn.Module, ref_opt: torch.optim.Adam) -> None:
+    for (name, p), q in zip(ours.named_parameters(), ref.parameters()):
+        torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-6, msg=name)
+        for key in ("exp_avg", "exp_avg_sq", "step"):
+            torch.testing.assert_close(opt.state[p][key], ref_opt.state[q][key], rtol=1e-4, atol=1e-6)
+
+
+@pytest.mark.parametrize("max_norm", [100.0, 0.05])  # the clip inactive, and active on every step
+def test_each_member_steps_as_clip_grad_norm_and_torch_adam_with_its_own_rate(max_norm: float) -> None:
+    torch.manual_seed(0)
+    models = [_Regression() for _ in range(3)]
+    refs = [copy.deepcopy(m) for m in models]
+    rates = [3e-2, 1e-2, 0.0]
+    opts = [torch.optim.Adam(m.parameters(), lr=lr, eps=1e-5) for m, lr in zip(models, rates)]
+    ref_opts = [torch.optim.Adam(m.parameters(), lr=lr, eps=1e-5) for m, lr in zip(refs, rates)]
+    step = PopulationStep(models, opts, max_norm)
+    for i in range(4):
+        data = [_data(10 * i + k) for k in range(3)]
+        step.begin()
+        stats = step(*stack_members(data))
+        step.end()
+        for k in range(3):
+            want_norm = _reference(refs[k], ref_opts[k], max_norm, *data[k])
+            assert float(stats["grad_norm"][k]) == pytest.approx(want_norm, rel=1e-5)
+        assert stats["_out"].shape == (3, 16, 2)  # non-scalar stats come back per member
+    for k in range(3):
+        _assert_same(models[k], opts[k], refs[k], ref_opts[k])
+    # Each optimiser's state_dict is torch's own: it loads into a fresh torch Adam.
+    torch.optim.Adam(refs[0].parameters(), lr=3e-2, eps=1e-5).load_state_dict(opts[0].state_dict())
+
+
+def test_an_inactive_member_keeps_its_parameters_and_state() -> None:
+    models = [_Regression() for _ in range(2)]
+    opts = [torch.optim.Adam(m.parameters(), lr=1e-2) for m in models]
+    step = PopulationStep(models, opts, 5.0)
+    before = [p.detach().clone() for p in models[1].parameters()]
+    step.begin()
+    step(*stack_members([_data(0), _data(1)]), active=torch.tensor([True, False]))
+    step.end()
+    assert all(torch.equal(p, q) for p, q in zip(models[1].parameters(), before))
+    assert float(opts[1].state[next(models[1].parameters())]["step"]) == 0.0
+    assert float(opts[0].state[next(models[0].parameters())]["step"]) == 1.0
+
+
+def test_a_changed_rate_takes_effect_without_rebuilding() -> None:
+    model = _Regression()
+    opt = torch.optim.Adam(model.parameters(), lr=0.0)
+    step = PopulationStep([model], [opt], 5.0)
+    before = [p.detach().clone() for p in model.parameters()]
+    for lr in (0.0, 1e-2):
+        opt.param_groups[0]["lr"] = lr
+        step.begin()
+        step(*stack_members([_data(0)]))
+        step.end()
+        assert all(torch.equal(p, q) for p, q in zip(model.parameters(), before)) == (lr == 0.0)
+
+
+def test_parameters_outside_the_module_are_left_alone_and_mismatches_refused() -> None:
+    model, other = _Regression(), nn.Linear(3, 3)
+    opt = torch.optim.Adam([*model.parameters(), *other.parameters()], lr=1e-2)
+    step = PopulationStep([model], [opt], 5.0)
+    before = other.weight.detach().clone()
+    step.begin()
+    step(*stack_members([_data(0)]))
+    step.end()
+    assert torch.equal(other.weight, before) and not opt.state[other.weight]  # as Adam treats a grad of None
+    with pytest.raises(ValueError, match="holding parameters of its module"):
+        PopulationStep([model], [torch.optim.Adam(other.parameters())], 5.0)
+    with pytest.raises(ValueError, match="plain Adam"):
+        PopulationStep([model], [torch.optim.Adam(model.parameters(), weight_decay=0.1)], 5.0)
+    wider = nn.Module()
+    wider.net = nn.Sequential(nn.Linear(4, 9), nn.Tanh(), nn.Linear(9, 2))
+    with pytest.raises(ValueError, match="same parameter names and shapes"):
+        PopulationStep([model, wider], [opt, torch.optim.Adam(wider.parameters())], 5.0)
+
+
+def test_saturated_inputs_give_finite_updates() -> None:
+    model = _Regression()
+    opt = torch.optim.Adam(model.parameters(), lr=1e-2)
+    step = PopulationStep([model], [opt], 5.0)
+    x, y = _data(0)
+    step.begin()
+    stats = step(*stack_members([(x * 1e6, y * 1e6)]))  # huge gradients: the clip bounds the step, no NaN
+    step.end()
+    assert torch.isfinite(stats["grad_norm"]).all()
+    assert all(torch.isfinite(p).all() for p in model.parameters())
