@@ -25,6 +25,7 @@ import os
 import statistics
 import time
 from collections.abc import Callable
+from typing import Any
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
@@ -114,7 +115,7 @@ def torch_engines(repeats: int, engines: list[str]) -> dict[str, tuple[float, fl
         def f(pp: dict[str, torch.Tensor], m: Minibatch) -> torch.Tensor:
             return functional_call(both, pp, (m,))
 
-        def step(pp, m1, m2, count, m):  # type: ignore[no-untyped-def]
+        def step(pp, m1, m2, count, m):
             grads, loss = grad_and_value(f)(pp, m)
             norm = torch.sqrt(sum((g * g).sum() for g in grads.values()))
             scale = torch.clamp(5.0 / (norm + 1e-6), max=1.0)
@@ -141,13 +142,15 @@ def torch_engines(repeats: int, engines: list[str]) -> dict[str, tuple[float, fl
 
 def jax_engines(repeats: int) -> dict[str, tuple[float, float]]:
     """Time the same update written in JAX: one jitted update, and 64 updates in one jitted scan."""
-    import jax
-    import jax.numpy as jnp
+    import importlib
+
+    jax: Any = importlib.import_module("jax")  # optional: typed as Any so the type check runs without it
+    jnp: Any = importlib.import_module("jax.numpy")
 
     n, o, a = 3, 5, 5
     rng = np.random.default_rng(0)
 
-    def lin(i: int, j: int) -> dict[str, jax.Array]:
+    def lin(i: int, j: int) -> Any:
         bound = 1 / np.sqrt(i)
         return {"w": jnp.asarray(rng.uniform(-bound, bound, (i, j)), jnp.float32), "b": jnp.zeros(j, jnp.float32)}
 
@@ -172,20 +175,20 @@ def jax_engines(repeats: int) -> dict[str, tuple[float, float]]:
         "h0": jnp.asarray(mb.h0.numpy()),
     }
 
-    def dense(p: dict[str, jax.Array], x: jax.Array) -> jax.Array:
+    def dense(p: Any, x: Any) -> Any:
         return x @ p["w"] + p["b"]
 
-    def gru(p: dict[str, jax.Array], x: jax.Array, h: jax.Array) -> jax.Array:
+    def gru(p: Any, x: Any, h: Any) -> Any:
         gx, gh = dense(p["gru_x"], x), dense(p["gru_h"], h)
         r = jax.nn.sigmoid(gx[..., :H] + gh[..., :H])
         z = jax.nn.sigmoid(gx[..., H : 2 * H] + gh[..., H : 2 * H])
         c = jnp.tanh(gx[..., 2 * H :] + r * gh[..., 2 * H :])
         return (1 - z) * c + z * h
 
-    def loss_fn(p: dict[str, jax.Array], bt: dict[str, jax.Array]) -> jax.Array:
+    def loss_fn(p: Any, bt: Any) -> Any:
         x = jax.nn.relu(dense(p["enc"], bt["obs"]))  # [L, B, N, H]
 
-        def body(h: jax.Array, inp: tuple[jax.Array, jax.Array]) -> tuple[jax.Array, jax.Array]:
+        def body(h: Any, inp: tuple[Any, Any]) -> tuple[Any, Any]:
             xt, st = inp
             h = gru(p, xt, h * (~st)[:, None, None])
             return h, h
@@ -202,7 +205,7 @@ def jax_engines(repeats: int) -> dict[str, tuple[float, float]]:
         v = dense(p["c3"], jax.nn.relu(dense(p["c2"], jax.nn.relu(dense(p["c1"], cin)))))[..., 0]
         return -surr.mean() + 0.5 * ((v - bt["ret"]) ** 2).mean()
 
-    def update(state: tuple, bt: dict[str, jax.Array]) -> tuple[tuple, jax.Array]:  # type: ignore[type-arg]
+    def update(state: Any, bt: Any) -> Any:
         p, m1, m2, t = state
         loss, g = jax.value_and_grad(loss_fn)(p, bt)
         norm = jnp.sqrt(sum(jnp.sum(x * x) for x in jax.tree_util.tree_leaves(g)))

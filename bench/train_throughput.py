@@ -74,6 +74,38 @@ def measure_ours(preset: str, num_envs: int, iterations: int, seed: int = 0, com
     return _timed(learner, imitation.hooks(), iterations)
 
 
+def measure_population(
+    preset: str, size: int, num_envs: int, iterations: int, compile: bool = False
+) -> dict[str, float]:
+    """Per-member median seconds per iteration of ``ours`` as a population of ``size`` (seeds 0..K-1); peak RSS."""
+    import resource
+
+    from teamgail.algos.trainer import Member, Population
+    from teamgail.data.collect import collect_demonstrations
+    from teamgail.experiment.build import build_run
+    from teamgail.experiment.config import TrainConfig, resolve
+
+    env_id = PRESET_ENVS[preset]
+    demos = collect_demonstrations(env_id, resolve(TrainConfig(env=env_id, method="ours")).imitation.demo_steps, 0)
+    members = []
+    for seed in range(size):
+        cfg = resolve(TrainConfig(env=env_id, method="ours", num_envs=num_envs, seed=seed, compile=compile))
+        learner, imitation = build_run(cfg, demos)
+        assert imitation is not None
+        members.append(Member(learner, imitation.hooks()))
+    population = Population(members, compile=compile)
+    t0 = time.perf_counter()
+    population.iteration()
+    warmup = time.perf_counter() - t0
+    times = []
+    for _ in range(iterations):
+        t = time.perf_counter()
+        population.iteration()
+        times.append((time.perf_counter() - t) / size)
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20  # KiB -> GiB
+    return {"per_member": statistics.median(times), "warmup": warmup, "peak_gib": peak}
+
+
 def calibrate() -> tuple[float, float]:
     """This machine's µs per tiny tensor op (overhead-bound easy preset) and GFLOP/s of a 512² GEMM (medium)."""
     a, b = torch.randn(24, 64), torch.randn(512, 512)
@@ -121,9 +153,31 @@ def main() -> None:
     parser.add_argument(
         "--method", choices=["rl", "ours"], default="rl", help="rl: env reward; ours: the thesis method"
     )
-    parser.add_argument("--compile", action="store_true", help="torch.compile the minibatch losses")
+    parser.add_argument("--compile", action="store_true", help="torch.compile the minibatch step")
+    parser.add_argument(
+        "--population", type=int, nargs="*", default=[], help="time ours as populations of these sizes K instead"
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
+    if args.population:
+        print("| preset | K | compile | s/iteration per member | warm-up s | peak RSS GiB |")
+        print("|---|---|---|---|---|---|")
+        per = {}
+        for k in args.population:
+            for preset in args.presets:
+                r = measure_population(preset, k, args.num_envs, args.iterations, compile=args.compile)
+                per[(preset, k)] = r["per_member"]
+                print(
+                    f"| {preset} | {k} | {'yes' if args.compile else 'no'} | {r['per_member']:.3f} "
+                    f"| {r['warmup']:.1f} | {r['peak_gib']:.2f} |",
+                    flush=True,
+                )
+        sizes = sorted(args.population)
+        if len(sizes) > 1:
+            for preset in args.presets:
+                ratio = per[(preset, sizes[0])] / per[(preset, sizes[-1])]
+                print(f"ratio single/per-member: {ratio:.2f} ({preset}, K = {sizes[0]} vs {sizes[-1]})")
+        return
     if args.learn_seconds > 0:
         learn(args.learn_seconds, args.num_envs)
         return

@@ -6,7 +6,6 @@ stderr with exit status 2 — never a traceback.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 import sys
@@ -213,21 +212,10 @@ def train(
     """
     from teamgail.experiment import population, run
 
-    if seeds is not None:
-        if resume is not None or config is not None:
-            raise TeamGailError("--seeds starts a fresh population; resume one with --resume OUT alone.")
-        if out is None:
-            raise TeamGailError("--seeds needs --out, the directory that will hold one run per seed.")
-        members = [dataclasses.replace(cfg, seed=s) for s in population.parse_seeds(seeds)]
-        print(json.dumps(population.train_population(members, out, progress=progress), indent=2))
-        return
-    if resume is not None and population.is_population(resume):
-        saved_config_only(cfg, "--resume", ("iterations",))
-        compile = True if cfg.compile else None
-        summaries = population.resume_population(resume, progress, compile, cfg.iterations)
+    summaries = population.from_command_line(cfg, seeds, out, resume, config, progress)
+    if summaries is not None:
         print(json.dumps(summaries, indent=2))
         return
-
     if resume is not None and (config is not None or out is not None):
         raise TeamGailError("--resume continues the run in its own directory as saved; drop --config and --out.")
     if resume is not None or config is not None:

@@ -12,6 +12,7 @@ import pytest
 import torch
 
 from teamgail.algos.ppo import PPOConfig
+from teamgail.experiment import recorder as recorder_mod
 from teamgail.experiment import run as run_mod
 from teamgail.experiment.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from teamgail.experiment.config import TrainConfig
@@ -34,7 +35,7 @@ def scripted_evals(monkeypatch: pytest.MonkeyPatch) -> dict[int, torch.Tensor]:
         weights[it] = next(learner.policy.parameters()).detach().clone()
         return {"eval_mean_steps": EVALS[it - 1], "eval_std_steps": 0.0, "eval_success_rate": 1.0}
 
-    monkeypatch.setattr(run_mod, "evaluate", fake_evaluate)
+    monkeypatch.setattr(recorder_mod, "evaluate", fake_evaluate)
     return weights
 
 
@@ -157,7 +158,7 @@ def test_best_metric_return_keeps_the_highest_team_return(tmp_path: Path, monkey
         steps = {"eval_mean_steps": EVALS[it - 1], "eval_std_steps": 0.0, "eval_success_rate": 1.0}
         return {**steps, "eval_mean_return": RETURNS[it - 1]}
 
-    monkeypatch.setattr(run_mod, "evaluate", fake_evaluate)
+    monkeypatch.setattr(recorder_mod, "evaluate", fake_evaluate)
     summary = run_mod.train(dataclasses.replace(CFG, best_metric="return"), run_dir=tmp_path / "r")
     best = _best(tmp_path / "r")
     assert best["iteration"] == 4 and best["eval_mean_return"] == 2.0 and best["eval_mean_steps"] == 12.5

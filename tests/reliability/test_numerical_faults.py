@@ -21,6 +21,7 @@ import torch
 from reliability_helpers import TINY, TINY_FLAGS, assert_one_line_error, metric_values, run_cli
 
 from teamgail.experiment import health
+from teamgail.experiment import recorder as recorder_mod
 from teamgail.experiment import run as run_mod
 from teamgail.experiment.checkpoint import load_checkpoint
 from teamgail.experiment.health import HealthMonitor, NumericalError
@@ -83,13 +84,13 @@ def test_fault_stops_the_run_and_keeps_the_last_good_checkpoint(
     fault, needle = FAULTS[name]
     run_dir = tmp_path / "run"
     saved: dict[int, str] = {}
-    real_save = run_mod.save_checkpoint
+    real_save = recorder_mod.save_checkpoint
 
     def recording_save(path: Path, state: dict[str, Any]) -> None:
         real_save(path, state)
         saved[int(state["iteration"])] = hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
-    monkeypatch.setattr(run_mod, "save_checkpoint", recording_save)
+    monkeypatch.setattr(recorder_mod, "save_checkpoint", recording_save)
     _inject(monkeypatch, fault)
     result = run_cli("train", *TINY_FLAGS, "--out", run_dir)
     line = assert_one_line_error(result, f"iteration {FAULT_AT}:", needle, "last checkpoint (iteration 1)")
@@ -108,7 +109,7 @@ def test_saturated_discriminator_stops_after_patience(tmp_path: Path, monkeypatc
     saturated = {"disc_acc_expert": 1.0, "disc_acc_policy": 1.0, "disc_logit_expert": 40.0, "disc_logit_policy": -35.0}
     real = run_mod.train_iteration
     monkeypatch.setattr(run_mod, "train_iteration", lambda learner, **kw: {**real(learner, **kw), **saturated})
-    monkeypatch.setattr(run_mod, "HealthMonitor", functools.partial(HealthMonitor, saturation_patience=2))
+    monkeypatch.setattr(recorder_mod, "HealthMonitor", functools.partial(HealthMonitor, saturation_patience=2))
     result = run_cli("train", *TINY_FLAGS, "--out", tmp_path / "run")
     assert_one_line_error(result, "iteration 2:", "saturated", "imitation.disc_lr", "last checkpoint (iteration 1)")
 

@@ -177,7 +177,7 @@ class PopulationStep:
         params, state = self._stacked
         with torch.no_grad():
             for k, (opt, ps) in enumerate(zip(self.optimizers, self.members)):
-                torch._foreach_copy_(ps, [p[k] for p in params])
+                torch._foreach_copy_(list[Tensor](ps), [p[k] for p in params])
                 for key, stacked in zip(_ADAM_KEYS, state):
                     dst = [opt.state[ps[i]][key] for i in self.trainable]
                     torch._foreach_copy_(dst, [s[k] for s in stacked])

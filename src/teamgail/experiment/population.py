@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from teamgail.algos.trainer import Member, Population, train_iteration
+from teamgail.arguments import saved_config_only
 from teamgail.atomic import write_text
 from teamgail.errors import TeamGailError
 from teamgail.experiment.checkpoint import load_checkpoint, restored_best
@@ -160,6 +161,24 @@ def resume_population(
             while rec.learner.iteration < done and not rec.finished:
                 rec.record(train_iteration(rec.learner, **hooks))
         return _loop(recorders, progress)
+
+
+def from_command_line(
+    cfg: TrainConfig, seeds: str | None, out: Path | None, resume: Path | None, config: Path | None, progress: bool
+) -> list[dict[str, Any]] | None:
+    """``teamgail train --seeds S --out OUT`` and ``--resume OUT`` of a population; None when neither applies."""
+    if seeds is not None:
+        if resume is not None or config is not None:
+            raise TeamGailError("--seeds starts a fresh population; resume one with --resume OUT alone.")
+        if out is None:
+            raise TeamGailError("--seeds needs --out, the directory that will hold one run per seed.")
+        return train_population([dataclasses.replace(cfg, seed=s) for s in parse_seeds(seeds)], out, progress)
+    if resume is None or not is_population(resume):
+        return None
+    if config is not None or out is not None:
+        raise TeamGailError("--resume continues the population in its own directory as saved; drop --config and --out.")
+    saved_config_only(cfg, "--resume", ("iterations",))
+    return resume_population(resume, progress, True if cfg.compile else None, cfg.iterations)
 
 
 def _loop(recorders: list[RunRecorder], progress: bool) -> list[dict[str, Any]]:
