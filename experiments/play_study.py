@@ -80,7 +80,7 @@ def screenshot(path: Path) -> None:
 
 def train_one(out: Path, source: str, demos: Demonstrations, k: int, iterations: int, eval_episodes: int) -> dict:
     """``ours`` on the first ``k`` episodes of ``demos`` (one seed); its final policy's evaluation."""
-    run_dir = out / "runs" / source / f"k{k}" / "seed0"
+    run_dir = out / "trials" / source / f"k{k}" / "seed0"
     subset = out / "subsets" / f"demos-{source}-k{k}.h5"  # ignored by git: regenerated from the recordings
     subset.parent.mkdir(parents=True, exist_ok=True)
     part = take_episodes(demos, k)
@@ -149,7 +149,13 @@ def main() -> None:
     """Record, train and evaluate, then write study.json and table.md under --out."""
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", type=Path, default=Path("results/play-study"))
-    p.add_argument("--sizes", type=int, nargs="+", default=[5, 20, 50], help="demonstration episodes per run")
+    p.add_argument(
+        "--sizes",
+        type=int,
+        nargs="+",
+        default=[5, 50, 20],
+        help="demonstration episodes per run (trained in this order)",
+    )
     p.add_argument("--iterations", type=int, default=20, help="PPO iterations of each run (4,096 env steps each)")
     p.add_argument("--eval-episodes", type=int, default=500, help="episodes of each final evaluation")
     p.add_argument("--screenshot", type=Path, default=Path("docs/figures/play.png"))
@@ -169,12 +175,25 @@ def main() -> None:
     most = max(args.sizes)
     sources = {name: record(out, name, eps, most, seed=100 + i) for i, (name, eps) in enumerate(PLAYERS.items())}
     sources = {"heuristic": heuristic(out, most, seed=0), **sources}
+    loaded = {source: load_demonstrations(path) for source, path in sources.items()}
     rows = []
-    for source, path in sources.items():
-        demos = load_demonstrations(path)
-        for k in sorted(args.sizes):
+    for k in args.sizes:  # size by size, so a stopped study has every source at the sizes it reached
+        for source, demos in loaded.items():
             rows.append(train_one(out, source, demos, k, args.iterations, args.eval_episodes))
             print(json.dumps(rows[-1]), flush=True)
+            write(out, args, rows)
+    rows.sort(key=lambda r: (list(loaded).index(r["source"]), r["episodes"]))
+    write(out, args, rows)
+    print((out / "table.md").read_text())
+
+
+_REFS: dict[str, Any] = {}
+
+
+def write(out: Path, args: argparse.Namespace, rows: list[dict[str, Any]]) -> None:
+    """study.json and table.md of the runs finished so far."""
+    if "refs" not in _REFS:
+        _REFS["refs"] = references(args.eval_episodes)
     study = {
         "env": ENV,
         "method": "ours",
@@ -183,12 +202,11 @@ def main() -> None:
         "config": dataclasses.asdict(ImitationConfig(disc_lr=1e-3)),
         "iterations": args.iterations,
         "eval_episodes": args.eval_episodes,
-        "references": references(args.eval_episodes),
+        "references": _REFS["refs"],
         "runs": rows,
     }
     (out / "study.json").write_text(json.dumps(study, indent=2) + "\n")
     (out / "table.md").write_text(table(rows, PLAYERS, study["references"]))
-    print((out / "table.md").read_text())
 
 
 if __name__ == "__main__":
