@@ -296,6 +296,7 @@ def sweep(
     dry_run: bool = False,
     progress: bool = True,
     compile: bool = False,
+    population_size: int = 1,
 ) -> None:
     """Run every trial of experiment specs (experiments/*.toml): finished runs skipped, interrupted ones resumed.
 
@@ -310,15 +311,14 @@ def sweep(
         iterations_override: Smoke test: this many iterations per trial, under RESULTS/NAME@itN.
         dry_run: List the trials and their state without running anything.
         progress: Show a progress bar.
-        compile: torch.compile every trial's losses (faster from ~100 iterations; runs keep their identity).
+        compile: torch.compile every trial's update step (faster from ~100 iterations; runs keep their identity).
+        population_size: Train up to this many compatible new trials (same env, method and shapes; other seeds,
+            rates or loss weights) as one population in one process and one batched model (1: each alone).
     """
     from teamgail.experiment.sweep import sweep_command
 
-    print(
-        sweep_command(
-            specs, backend, workers, address, results, max_trials, iterations_override, dry_run, progress, only, compile
-        )
-    )
+    args = (specs, backend, workers, address, results, max_trials, iterations_override, dry_run, progress, only)
+    print(sweep_command(*args, compile=compile, population_size=population_size))
 
 
 def plot(

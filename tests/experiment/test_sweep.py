@@ -12,6 +12,7 @@ import pytest
 
 from teamgail.errors import TeamGailError
 from teamgail.experiment import run as run_mod
+from teamgail.experiment import sweep as sweep_mod
 from teamgail.experiment.config import TrainConfig
 from teamgail.experiment.spec import load_spec, select, select_each
 from teamgail.experiment.sweep import run_sweep, run_sweeps
@@ -209,12 +210,28 @@ def test_max_trials_leaves_the_rest_pending(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-def test_ray_backend_runs_the_same_trials(tmp_path: Path) -> None:
+def test_compatible_trials_pack_into_populations_and_finish_as_their_own_runs(tmp_path: Path) -> None:
+    spec = load_spec(_two_by_two(tmp_path), results=tmp_path / "res")
+    groups = sweep_mod.pack(spec.trials, 3)  # seeds and discriminators differ outside the batched step
+    assert [len(g) for g in groups] == [3, 1] and [t for g in groups for t in g] == list(spec.trials)
+    assert [len(g) for g in sweep_mod.pack(spec.trials, 1)] == [1, 1, 1, 1]
+    with pytest.raises(TeamGailError, match="population-size"):
+        sweep_mod.pack(spec.trials, 0)
+    report = run_sweep(spec, workers=1, progress=False, population_size=4)
+    assert report["counts"] == {"finished": 4}, report
+    for t in spec.trials:
+        assert (t.run_dir / "summary.json").is_file() and (t.run_dir / "trial.json").is_file()
+        assert not (t.run_dir / "population.json").exists()  # each member is a run of its own
+    assert run_sweep(spec, workers=1, progress=False, population_size=4)["counts"] == {"skipped": 4}
+
+
+@pytest.mark.parametrize("population_size", [1, 2])
+def test_ray_backend_runs_the_same_trials(tmp_path: Path, population_size: int) -> None:
     """Ray Tune on a local instance (start-up alone takes ~10 s); the same run dirs, then skipped."""
     pytest.importorskip("ray")
     spec = load_spec(_two_by_two(tmp_path), results=tmp_path / "res", iterations_override=1)
     t0 = time.perf_counter()
-    report = run_sweep(spec, backend="ray", workers=2, progress=False)
+    report = run_sweep(spec, backend="ray", workers=2, progress=False, population_size=population_size)
     print(f"ray 2x2 sweep, 2 workers: {time.perf_counter() - t0:.1f} s")
     assert report["counts"] == {"finished": 4}, report
     assert all((t.run_dir / "summary.json").is_file() for t in spec.trials)

@@ -148,8 +148,14 @@ class PopulationStep:
         def update(
             params: list[Tensor], state: list[list[Tensor]], lr: Tensor, active: Tensor, batch: tuple[Any, ...]
         ) -> dict[str, Tensor]:
-            dims = tree_map(lambda x: None if x is None else 0, batch)  # None leaves (e.g. no BC batch) unbatched
-            grads, stats = vmap(member_grad, in_dims=(0, dims))([p.detach() for p in params], batch)
+            flat = [p.detach() for p in params]
+            if len(self.members) == 1:  # a single run: plain matmuls (vmap's bmm is ~2x slower for one member)
+                one = tree_map(lambda x: None if x is None else x[0], batch)
+                grads, stats = member_grad([p[0] for p in flat], one)
+                grads, stats = [g.unsqueeze(0) for g in grads], tree_map(lambda x: x.unsqueeze(0), stats)
+            else:
+                dims = tree_map(lambda x: None if x is None else 0, batch)  # None leaves (no BC batch) unbatched
+                grads, stats = vmap(member_grad, in_dims=(0, dims))(flat, batch)
             held = [params[i] for i in trainable], [grads[i] for i in trainable]
             return {**stats, "grad_norm": clip_and_adam(*held, state, lr, active, hyper, all_grads=grads)}
 

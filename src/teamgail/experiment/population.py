@@ -40,8 +40,9 @@ INDEX = "population.json"
 
 # Config fields that members may differ in: they act outside the batched PPO step (rollouts, rewards,
 # discriminators, GAE) or enter it as data (the Adam rate, the λ1/λ2 weights while both are on or off).
-FREE = {"seed", "ppo.lr", "ppo.gamma", "ppo.gae_lambda", "imitation.disc_lr", "imitation.demo_seed"}
-FREE |= {"imitation.pretrain_lr", "imitation.reward", "imitation.bc_weight", "imitation.reconstruction", "demos"}
+FREE = {"seed", "ppo.lr", "ppo.gamma", "ppo.gae_lambda", "imitation.disc_lr", "imitation.demo_seed", "demos"}
+FREE |= {"imitation.pretrain_lr", "imitation.reward", "imitation.bc_weight", "imitation.reconstruction"}
+FREE |= {"imitation.discriminator", "imitation.disc_hidden", "imitation.absorbing", "eval_greedy"}
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -88,21 +89,32 @@ def member_dirs(out: Path, seeds: Sequence[int]) -> list[Path]:
 
 
 def train_population(
-    configs: Sequence[TrainConfig], out: Path, progress: bool = False, names: Sequence[str] | None = None
+    configs: Sequence[TrainConfig],
+    out: Path | None,
+    progress: bool = False,
+    names: Sequence[str] | None = None,
+    dirs: Sequence[Path] | None = None,
 ) -> list[dict[str, Any]]:
-    """Train fresh runs of ``configs`` (one per member) as one population in ``out``; their summaries.
+    """Train fresh runs of ``configs`` (one per member) as one population; their summaries.
 
-    ``names`` are the member directories (default seed-S). Every refusal comes before anything is written.
+    The members go to ``out``/``names`` (default seed-S), listed in ``out``/population.json, or, with
+    ``dirs`` (a sweep's trials), to those run directories with no index: each is then a run of its own
+    that ``train --resume DIR`` continues alone. Every refusal comes before anything is written.
     """
     cfgs = [check_fresh_run(resolve(c)) for c in configs]
     check_compatible(cfgs)
-    dirs = [Path(out) / n for n in names] if names is not None else member_dirs(out, [c.seed for c in cfgs])
-    if len({d.name for d in dirs}) != len(dirs):
+    if dirs is None:
+        assert out is not None, "a population needs out or dirs"
+        dirs = [Path(out) / n for n in names] if names is not None else member_dirs(out, [c.seed for c in cfgs])
+    dirs = [Path(d) for d in dirs]
+    if len({d.resolve() for d in dirs}) != len(dirs):
         raise TeamGailError("the members of a population need distinct directories (distinct seeds).")
-    if (Path(out) / INDEX).exists() or any((d / "config.json").exists() for d in dirs):
-        raise TeamGailError(f"{out} already holds a population or run; resume it with --resume {out} or pick --out.")
-    make_run_dir(Path(out))
-    write_text(Path(out) / INDEX, json.dumps({"members": [d.name for d in dirs]}, indent=2) + "\n")
+    if (out is not None and (Path(out) / INDEX).exists()) or any((d / "config.json").exists() for d in dirs):
+        where = out if out is not None else next(d for d in dirs if (d / "config.json").exists())
+        raise TeamGailError(f"{where} already holds a run; resume it with --resume {where} or pick another --out.")
+    if out is not None:
+        make_run_dir(Path(out))
+        write_text(Path(out) / INDEX, json.dumps({"members": [d.name for d in dirs]}, indent=2) + "\n")
     with contextlib.ExitStack() as locks:
         for cfg, d in zip(cfgs, dirs):
             make_run_dir(d)
@@ -111,6 +123,14 @@ def train_population(
         built = [setup_run(cfg, d) for cfg, d in zip(cfgs, dirs)]
         recorders = [RunRecorder(cfg, d, lrn, im, None) for cfg, d, (lrn, im) in zip(cfgs, dirs, built)]
         return _loop(recorders, progress)
+
+
+def population_key(cfg: TrainConfig) -> str:
+    """What members of one population must share (a resolved config without the free fields), as one string."""
+    flat = _flat(to_dict(cfg))
+    kept = {k: v for k, v in flat.items() if k not in FREE}
+    kept |= {f"{k}>0": bool(flat.get(k)) for k in ("imitation.bc_weight", "imitation.reconstruction")}
+    return json.dumps(kept, sort_keys=True, default=str)
 
 
 def is_population(path: Path) -> bool:

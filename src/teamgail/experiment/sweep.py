@@ -60,6 +60,68 @@ def run_trial(trial: Trial) -> dict[str, Any]:
     return _result(trial, "finished", t0, summary)
 
 
+def pack(trials: Sequence[Trial], size: int) -> list[list[Trial]]:
+    """Groups of at most ``size`` new train trials that can share one batched model, in queue order; the rest alone.
+
+    Trials pack when their resolved configs differ only in what a population lets members differ in
+    (seed, rates, loss weights; ``population.population_key``). Interrupted, shared or expert trials
+    run alone (an interrupted member resumes as its own run, exactly).
+    """
+    if size < 1:
+        raise TeamGailError(f"--population-size must be a positive integer, got {size}.")
+    if size == 1:
+        return [[t] for t in trials]
+    from teamgail.experiment.config import resolve
+    from teamgail.experiment.population import population_key
+
+    groups: list[list[Trial]] = []
+    open_groups: dict[str, list[Trial]] = {}
+    for t in trials:
+        packable = isinstance(t.config, TrainConfig) and _is_new(t) and _reusable(t) is None
+        if not packable:
+            groups.append([t])
+            continue
+        assert isinstance(t.config, TrainConfig)
+        key = population_key(resolve(t.config))
+        group = open_groups.get(key)
+        if group is None or len(group) >= size:
+            group = open_groups[key] = []
+            groups.append(group)
+        group.append(t)
+    return groups
+
+
+def _is_new(trial: Trial) -> bool:
+    try:
+        return trial.status() == "new"
+    except TeamGailError:
+        return False
+
+
+def run_group(trials: Sequence[Trial]) -> list[dict[str, Any]]:
+    """Run a ``pack`` group: one trial as ``run_trial``, several as one population (all fail together)."""
+    if len(trials) == 1:
+        return [run_trial(trials[0])]
+    from teamgail.experiment.population import train_population
+
+    t0 = time.perf_counter()
+    try:
+        for t in trials:
+            _write_trial_info(t)
+        configs = [t.config for t in trials if isinstance(t.config, TrainConfig)]
+        summaries = train_population(configs, None, dirs=[t.run_dir for t in trials])
+    except RunBusyError as err:
+        return [_result(t, "busy", t0, error=str(err)) for t in trials]
+    except Exception as err:  # the population failed: each member's row says so, and a rerun resumes them alone
+        for t in trials:
+            t.run_dir.mkdir(parents=True, exist_ok=True)
+            write_text(t.run_dir / "error.txt", traceback.format_exc())
+        return [_result(t, "failed", t0, error=f"{type(err).__name__}: {err}") for t in trials]
+    for t in trials:
+        (t.run_dir / "error.txt").unlink(missing_ok=True)
+    return [_result(t, "finished", t0, summary) for t, summary in zip(trials, summaries)]
+
+
 def _write_trial_info(trial: Trial) -> None:
     """``trial.json``: what the figures group the run by (variant, grid point, seed)."""
     trial.run_dir.mkdir(parents=True, exist_ok=True)
@@ -143,12 +205,14 @@ def run_sweep(
     max_trials: int | None = None,
     progress: bool = True,
     only: Sequence[str] = (),
+    population_size: int = 1,
 ) -> dict[str, Any]:
     """Run every unfinished trial (those matching ``only``, at most ``max_trials``) on ``backend``.
 
-    Writes and returns ``sweep.json``; the trials left out stay ``pending`` there.
+    Writes and returns ``sweep.json``; the trials left out stay ``pending`` there. Compatible trials
+    train as populations of up to ``population_size`` members (``pack``).
     """
-    return run_sweeps([spec], backend, workers, address, max_trials, progress, only)[0]
+    return run_sweeps([spec], backend, workers, address, max_trials, progress, only, population_size)[0]
 
 
 def run_sweeps(
@@ -159,6 +223,7 @@ def run_sweeps(
     max_trials: int | None = None,
     progress: bool = True,
     only: Sequence[str] = (),
+    population_size: int = 1,
 ) -> list[dict[str, Any]]:
     """``run_sweep`` over several specs in one pool: their unfinished trials queued in the order given.
 
@@ -195,12 +260,12 @@ def run_sweeps(
 
     if todo:
         if backend == "local":
-            run_local(todo, workers or os.cpu_count() or 1, record, progress)
+            run_local(todo, workers or os.cpu_count() or 1, record, progress, population_size)
         elif backend == "ray":
             from teamgail.experiment.sweep_ray import run_ray
 
             storage = specs[0].root / "_ray" if len(specs) == 1 else specs[0].root.parent / "_ray"
-            run_ray(todo, workers, address, storage, record, progress)
+            run_ray(todo, workers, address, storage, record, progress, population_size)
         else:
             raise TeamGailError(f"unknown backend {backend!r}; use local or ray.")
     return [_write_report(spec, r) for spec, r in zip(specs, results)]
@@ -213,12 +278,19 @@ def _is_done(trial: Trial) -> bool:
         return False
 
 
-def run_local(trials: Sequence[Trial], workers: int, on_result: ResultFn, progress: bool = True) -> None:
-    """Run ``trials`` in a pool of ``workers`` processes (one torch thread each); 1 = in this process."""
+def run_local(
+    trials: Sequence[Trial], workers: int, on_result: ResultFn, progress: bool = True, population_size: int = 1
+) -> None:
+    """Run ``trials`` in a pool of ``workers`` processes (one torch thread each); 1 = in this process.
+
+    Compatible trials are packed into populations of up to ``population_size`` (one pool task each).
+    """
+    groups = pack(trials, population_size)
     with SweepProgress(trials, enabled=progress) as bar:
         if workers == 1:
-            for t in trials:
-                _report(bar, on_result, run_trial(t))
+            for g in groups:
+                for result in run_group(g):
+                    _report(bar, on_result, result)
             return
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -228,14 +300,16 @@ def run_local(trials: Sequence[Trial], workers: int, on_result: ResultFn, progre
             os.environ.setdefault(var, "1")  # inherited by the workers: one core each (torch_threads does torch's)
         # spawn, not fork: the driver may hold threads (tqdm, torch) that a forked child would inherit half-locked.
         ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=min(workers, len(trials)), mp_context=ctx) as pool:
-            futures = {pool.submit(run_trial, t): t for t in trials}
+        with ProcessPoolExecutor(max_workers=min(workers, len(groups)), mp_context=ctx) as pool:
+            futures = {pool.submit(run_group, g): g for g in groups}
             for fut in as_completed(futures):
                 try:
-                    result = fut.result()
+                    results = fut.result()
                 except BrokenProcessPool as err:  # a worker was killed (e.g. out of memory): rerun to resume
-                    result = _result(futures[fut], "failed", time.perf_counter(), error=f"worker died: {err}")
-                _report(bar, on_result, result)
+                    died = f"worker died: {err}"
+                    results = [_result(t, "failed", time.perf_counter(), error=died) for t in futures[fut]]
+                for result in results:
+                    _report(bar, on_result, result)
 
 
 def _report(bar: SweepProgress, on_result: ResultFn, result: dict[str, Any]) -> None:
@@ -300,6 +374,7 @@ def sweep_command(
     progress: bool,
     only: Sequence[str] = (),
     compile: bool = False,
+    population_size: int = 1,
 ) -> str:
     """``teamgail sweep``: load the specs, list them (dry run) or run them in one pool; the text to print."""
     if not paths:
@@ -315,7 +390,7 @@ def sweep_command(
         return "\n".join(lines)
     if address is not None and backend != "ray":
         raise TeamGailError("--address is for the ray backend; add --backend ray.")
-    reports = run_sweeps(specs, backend, workers, address, max_trials, progress, only)
+    reports = run_sweeps(specs, backend, workers, address, max_trials, progress, only, population_size)
     lines = []
     for spec, report in zip(specs, reports):
         lines.append(f"{spec.name}: {report['counts']} -> {spec.root / 'sweep.json'}")

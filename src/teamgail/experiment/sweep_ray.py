@@ -1,4 +1,4 @@
-"""The Ray Tune sweep backend: the same ``run_trial`` as the local pool, with Tune as the orchestrator.
+"""The Ray Tune sweep backend: the same ``run_group`` as the local pool, with Tune as the orchestrator.
 
 Tune schedules one trial per ``{"cpu": torch_threads}`` bundle, on a local Ray instance (``workers``
 CPUs) or on a cluster (``address`` or ``RAY_ADDRESS``); on a cluster the results directory must be
@@ -9,6 +9,7 @@ skipping and error recording are ``run_trial``'s, so Tune's own fault tolerance 
 
 from __future__ import annotations
 
+import json
 import os
 import time
 from collections.abc import Sequence
@@ -18,7 +19,7 @@ from typing import Any
 from teamgail.errors import TeamGailError
 from teamgail.experiment.config import TrainConfig
 from teamgail.experiment.spec import Trial
-from teamgail.experiment.sweep import ResultFn, run_trial
+from teamgail.experiment.sweep import ResultFn, pack, run_group
 
 RESULT_KEYS = ("trial", "run_dir", "same_as", "status", "seconds", "final_eval_mean_steps", "env_steps", "error")
 """The fields of ``run_trial``'s result row (Tune adds its own bookkeeping keys to each report);
@@ -36,11 +37,11 @@ def _import_ray() -> tuple[Any, Any]:
     return ray, tune
 
 
-def _tune_trial(config: dict[str, Any], trials: Sequence[Trial]) -> None:
-    """A Tune function trainable: run one trial and report its result row (strings included) once."""
+def _tune_trial(config: dict[str, Any], groups: Sequence[Sequence[Trial]]) -> None:
+    """A Tune function trainable: run one ``pack`` group (a trial, or a population) and report its rows once."""
     from ray import tune
 
-    tune.report(run_trial(trials[config["index"]]))
+    tune.report({"status": "done", "rows": json.dumps(run_group(groups[config["index"]]))})
 
 
 def run_ray(
@@ -50,8 +51,11 @@ def run_ray(
     storage: Path,
     on_result: ResultFn,
     progress: bool = True,
+    population_size: int = 1,
 ) -> None:
-    """Run ``trials`` as a Tune grid over their indices; ``on_result`` gets each result row as it arrives."""
+    """Run ``trials`` as a Tune grid over their ``pack`` groups (a population is one Tune trial asking for the
+    CPUs of one run); ``on_result`` gets each result row as it arrives."""
+    groups = pack(trials, population_size)
     ray, tune = _import_ray()
     from teamgail.experiment.sweep_progress import SweepProgress
 
@@ -73,17 +77,18 @@ def run_ray(
     class _Progress(callback_base):  # runs in the driver: the local bar and sweep.json as results arrive
         def on_trial_result(self, iteration: int, trials: list, trial: Any, result: dict, **info: Any) -> None:
             index = trial.config["index"]
-            if index not in seen and "status" in result:
+            if index not in seen and "rows" in result:
                 seen.add(index)
-                row = {k: result.get(k) for k in RESULT_KEYS if k in result or k != "same_as"}
-                on_result(row)
-                bar.trial_done(row)
+                for reported in json.loads(result["rows"]):
+                    row = {k: reported.get(k) for k in RESULT_KEYS if k in reported or k != "same_as"}
+                    on_result(row)
+                    bar.trial_done(row)
 
     try:
         with bar:
             tuner = tune.Tuner(
-                tune.with_resources(tune.with_parameters(_tune_trial, trials=list(trials)), {"cpu": cpus}),
-                param_space={"index": tune.grid_search(list(range(len(trials))))},
+                tune.with_resources(tune.with_parameters(_tune_trial, groups=groups), {"cpu": cpus}),
+                param_space={"index": tune.grid_search(list(range(len(groups))))},
                 tune_config=tune.TuneConfig(max_concurrent_trials=workers),
                 run_config=tune.RunConfig(
                     name=f"sweep-{int(time.time())}",
@@ -97,11 +102,11 @@ def run_ray(
             for res in grid:  # a trial Tune itself lost (e.g. its node died) never reported: record it
                 index = res.config["index"]
                 if index not in seen:
-                    t = trials[index]
                     error = f"ray trial did not report: {res.error}"
-                    row = {"trial": t.label, "run_dir": str(t.run_dir), "status": "failed", "error": error}
-                    on_result(row)
-                    bar.trial_done(row)
+                    for t in groups[index]:
+                        row = {"trial": t.label, "run_dir": str(t.run_dir), "status": "failed", "error": error}
+                        on_result(row)
+                        bar.trial_done(row)
     finally:
         if started:
             ray.shutdown()
