@@ -27,26 +27,23 @@ PARTS = {
     "collect (rollout, eager)": ("collect_rollout", "teamgail"),
     "rewards from the discriminator": ("reward_fn", "teamgail"),
     "discriminator steps": ("on_rollout", "teamgail"),
-    "PPO loss forward (per minibatch)": ("ppo_loss", "teamgail"),
-    "L_R + L_BC forward (per minibatch)": ("extra_loss", "teamgail"),
-    "backward (policy and discriminator)": ("backward", "_tensor"),
-    "Adam steps (policy and discriminator)": ("step", "optim"),
-    "grad-norm clipping": ("clip_grad_norm_", "clip_grad"),
+    "  of which their backward": ("backward", "_tensor"),
+    "GAE with the current critic (per epoch)": ("compute_advantages", "teamgail"),
+    "minibatches cut from the rollout": ("_minibatch", "teamgail"),
+    "minibatches stacked over members": ("stack_members", "teamgail"),
+    "PPO minibatch steps (L_PPO+L_R+L_BC, backward, clip, Adam)": ("__call__", "algos/step"),
 }
 """Label → (function name, a part of its file's path) whose cumulative time is reported."""
 
 
 def _patch_mode(mode: str) -> None:
-    """Make every ``maybe_compile`` in the training modules use ``torch.compile(mode=mode)``."""
-    import teamgail.algos.compile as compile_mod
-    import teamgail.algos.imitation as imitation_mod
-    import teamgail.algos.trainer as trainer_mod
+    """Make the minibatch step's ``maybe_compile`` use ``torch.compile(mode=mode)``."""
+    import teamgail.algos.step as step_mod
 
     def maybe_compile(fn: Callable[..., Any], enabled: bool) -> Callable[..., Any]:
         return torch.compile(fn, dynamic=False, mode=mode) if enabled else fn
 
-    for mod in (compile_mod, imitation_mod, trainer_mod):
-        setattr(mod, "maybe_compile", maybe_compile)  # noqa: B010 (mypy refuses to type a module's attribute swap)
+    setattr(step_mod, "maybe_compile", maybe_compile)  # noqa: B010 (mypy refuses to type a module's attribute swap)
 
 
 def _cumulative(stats: pstats.Stats, name: str, path_part: str = "") -> tuple[int, float]:
@@ -63,7 +60,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--method", choices=["rl", "ours"], default="ours")
     parser.add_argument("--preset", choices=["easy", "medium"], default="easy")
-    parser.add_argument("--compile", action="store_true", help="torch.compile the losses (TrainConfig.compile)")
+    parser.add_argument("--compile", action="store_true", help="torch.compile the step (TrainConfig.compile)")
     parser.add_argument("--compile-mode", default=None, help="a torch.compile mode (default: the project's)")
     parser.add_argument("--repeat", type=int, default=4, help="unprofiled iterations timed before the profiled one")
     args = parser.parse_args()
@@ -101,7 +98,7 @@ def main() -> None:
     for label, (name, path_part) in PARTS.items():
         calls, secs = _cumulative(stats, name, path_part)
         if calls:
-            print(f"  {label:38s} {secs:6.2f} s  {secs / total:5.1%}  ({calls} calls)")
+            print(f"  {label:58s} {secs:6.2f} s  {secs / total:5.1%}  ({calls} calls)")
     for op in ("addmm", "mm", "bmm"):
         calls, secs = _cumulative(stats, f"<built-in method torch.{op}>")
         if calls:

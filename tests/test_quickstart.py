@@ -17,7 +17,7 @@ def test_quickstart_writes_the_report_its_figures_and_resumes(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     out = tmp_path / "qs"
-    report = run_quickstart(out, iterations=1, episodes=12, steps=300)
+    report = run_quickstart(out, iterations=1, episodes=12, steps=300, compile=False)
     first = capsys.readouterr().out
     assert "already done" not in first
     text = report.read_text()
@@ -37,13 +37,14 @@ def test_quickstart_writes_the_report_its_figures_and_resumes(
     assert summary["iterations"] == 1
 
     mtime = (out / "run-ours" / "checkpoint.pt").stat().st_mtime_ns
-    run_quickstart(out, iterations=1, episodes=12, steps=300)  # rerunning resumes: nothing is retrained
+    run_quickstart(out, iterations=1, episodes=12, steps=300, compile=False)  # rerunning resumes: nothing is retrained
     assert (out / "run-ours" / "checkpoint.pt").stat().st_mtime_ns == mtime
     again = capsys.readouterr().out
     assert again.count("already done") == 5 and verdict in again  # every stage says it is done, not redone
     assert report.read_text() == text  # the first run's wall time stays
 
-    run_quickstart(out, iterations=2, episodes=12, steps=300)  # a larger budget trains on from the finished run
+    # a larger budget trains on from the finished run
+    run_quickstart(out, iterations=2, episodes=12, steps=300, compile=False)
     assert "[3/5] training" in capsys.readouterr().out
     assert json.loads((out / "run-ours" / "summary.json").read_text())["iterations"] == 2
     assert "Budget: 2 PPO iterations" in report.read_text()

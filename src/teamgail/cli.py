@@ -169,7 +169,13 @@ def envs() -> None:
         print(f"{env_id:10s} {entry.difficulty:6s} {spec.grid_size}×{spec.grid_size}, max {spec.max_steps}: {classes}")
 
 
-def quickstart(out: Path = Path("runs/quickstart"), iterations: int = 150, episodes: int = 500, seed: int = 0) -> None:
+def quickstart(
+    out: Path = Path("runs/quickstart"),
+    iterations: int = 150,
+    episodes: int = 500,
+    seed: int = 0,
+    compile: bool | None = None,
+) -> None:
     """The main job (`make run`): learn pcp-5x5 from expert demonstrations and compare with the expert and random.
 
     Args:
@@ -177,6 +183,7 @@ def quickstart(out: Path = Path("runs/quickstart"), iterations: int = 150, episo
         iterations: PPO iterations of the thesis method (4,096 env steps each).
         episodes: Episodes for each final evaluation.
         seed: Seed of everything.
+        compile: torch.compile the PPO step (default: when a C++ compiler is on PATH; a minute, then ~2.3x faster).
     """
     from teamgail.showcase import run_quickstart
 
@@ -185,7 +192,7 @@ def quickstart(out: Path = Path("runs/quickstart"), iterations: int = 150, episo
     if out.exists() and not out.is_dir():
         raise TeamGailError(f"--out {out} is a file; give a directory.")
     _writable_dir(out)
-    report = run_quickstart(out, iterations=iterations, episodes=episodes, seed=seed)
+    report = run_quickstart(out, iterations=iterations, episodes=episodes, seed=seed, compile=compile)
     print(f"report: {report}")
 
 

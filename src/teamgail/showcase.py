@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from teamgail.algos.compile import has_compiler
 from teamgail.atomic import write_text
 from teamgail.envs.registry import make_env
 from teamgail.experts.evaluate import EpisodeStats
@@ -82,8 +83,17 @@ def _stage(n: int, what: str, done: bool) -> None:
     print(f"[{n}/5] {what}" + (": already done, kept" if done else ""))
 
 
-def run_quickstart(out: Path, iterations: int = 150, episodes: int = 500, seed: int = 0, steps: int = 10000) -> Path:
+def run_quickstart(
+    out: Path,
+    iterations: int = 150,
+    episodes: int = 500,
+    seed: int = 0,
+    steps: int = 10000,
+    compile: bool | None = None,
+) -> Path:
     """Demos → expert vs Table 2 → train `ours` for ``iterations`` → learned vs expert vs random; returns report.md.
+
+    ``compile`` (default: when a C++ compiler is found) compiles the PPO step (a minute, then ~2.3× faster).
 
     Rerunning in the same ``out`` redoes only the stages whose settings changed (``StageLog``).
     """
@@ -124,14 +134,17 @@ def run_quickstart(out: Path, iterations: int = 150, episodes: int = 500, seed: 
     key = [iterations, seed, steps]
     summary_path = run_dir / "summary.json"
     finished = log.done("train", key) is not None and summary_path.exists()
+    use_compile = has_compiler() if compile is None else compile
     _stage(3, f"training the thesis method on the demonstrations ({iterations} iterations) -> {run_dir}", finished)
     if not finished:
         t = time.perf_counter()
         if (run_dir / "config.json").exists():
             more = iterations if iterations > (load_config(run_dir / "config.json").iterations or 0) else None
-            resume(run_dir, progress=True, iterations=more)
+            resume(run_dir, progress=True, iterations=more, compile=use_compile)
         else:
-            cfg = TrainConfig(env=env_id, method="ours", iterations=iterations, seed=seed, demos=str(demo_path))
+            cfg = TrainConfig(
+                env=env_id, method="ours", iterations=iterations, seed=seed, demos=str(demo_path), compile=use_compile
+            )
             train(cfg, run_dir=run_dir, progress=True)
         log.record("train", key, time.perf_counter() - t)
     summary = json.loads(summary_path.read_text())

@@ -9,8 +9,8 @@ import statistics
 
 import pytest
 import torch
-from torch import nn
 from test_bc import relay_demos
+from torch import nn
 
 from teamgail.algos import PPOConfig, collect_rollout, make_learner, ppo_loss, start_carry, train_iteration
 from teamgail.algos.bc import bc_loss

@@ -8,7 +8,18 @@ import pytest
 import torch
 from torch import Tensor, nn
 
+from teamgail.algos import step as step_mod
 from teamgail.algos.step import PopulationStep, stack_members
+
+
+@pytest.fixture(params=["autograd", "functional"])
+def compiled(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> bool:
+    """Both ways a step differentiates: per-member autograd (compile off) and the vmapped functional program that
+    ``torch.compile`` compiles (compile on), here run as traced Python without compiling, to keep the test fast."""
+    if request.param == "autograd":
+        return False
+    monkeypatch.setattr(step_mod, "maybe_compile", lambda fn, enabled: fn)
+    return True
 
 
 class _Regression(nn.Module):
@@ -45,14 +56,14 @@ def _assert_same(ours: nn.Module, opt: torch.optim.Adam, ref: nn.Module, ref_opt
 
 
 @pytest.mark.parametrize("max_norm", [100.0, 0.05])  # the clip inactive, and active on every step
-def test_each_member_steps_as_clip_grad_norm_and_torch_adam_with_its_own_rate(max_norm: float) -> None:
+def test_each_member_steps_as_clip_grad_norm_and_torch_adam_with_its_own_rate(max_norm: float, compiled: bool) -> None:
     torch.manual_seed(0)
     models = [_Regression() for _ in range(3)]
     refs = [copy.deepcopy(m) for m in models]
     rates = [3e-2, 1e-2, 0.0]
     opts = [torch.optim.Adam(m.parameters(), lr=lr, eps=1e-5) for m, lr in zip(models, rates)]
     ref_opts = [torch.optim.Adam(m.parameters(), lr=lr, eps=1e-5) for m, lr in zip(refs, rates)]
-    step = PopulationStep(models, opts, max_norm)
+    step = PopulationStep(models, opts, max_norm, compile=compiled)
     for i in range(4):
         data = [_data(10 * i + k) for k in range(3)]
         step.begin()
@@ -68,23 +79,23 @@ def test_each_member_steps_as_clip_grad_norm_and_torch_adam_with_its_own_rate(ma
     torch.optim.Adam(refs[0].parameters(), lr=3e-2, eps=1e-5).load_state_dict(opts[0].state_dict())
 
 
-def test_an_inactive_member_keeps_its_parameters_and_state() -> None:
+def test_an_inactive_member_keeps_its_parameters_and_state(compiled: bool) -> None:
     models = [_Regression() for _ in range(2)]
     opts = [torch.optim.Adam(m.parameters(), lr=1e-2) for m in models]
-    step = PopulationStep(models, opts, 5.0)
+    step = PopulationStep(models, opts, 5.0, compile=compiled)
     before = [p.detach().clone() for p in models[1].parameters()]
     step.begin()
     step(*stack_members([_data(0), _data(1)]), active=torch.tensor([True, False]))
     step.end()
     assert all(torch.equal(p, q) for p, q in zip(models[1].parameters(), before))
-    assert float(opts[1].state[next(models[1].parameters())]["step"]) == 0.0
+    assert float(opts[1].state[next(models[1].parameters())].get("step", 0.0)) == 0.0
     assert float(opts[0].state[next(models[0].parameters())]["step"]) == 1.0
 
 
-def test_a_changed_rate_takes_effect_without_rebuilding() -> None:
+def test_a_changed_rate_takes_effect_without_rebuilding(compiled: bool) -> None:
     model = _Regression()
     opt = torch.optim.Adam(model.parameters(), lr=0.0)
-    step = PopulationStep([model], [opt], 5.0)
+    step = PopulationStep([model], [opt], 5.0, compile=compiled)
     before = [p.detach().clone() for p in model.parameters()]
     for lr in (0.0, 1e-2):
         opt.param_groups[0]["lr"] = lr
@@ -94,10 +105,10 @@ def test_a_changed_rate_takes_effect_without_rebuilding() -> None:
         assert all(torch.equal(p, q) for p, q in zip(model.parameters(), before)) == (lr == 0.0)
 
 
-def test_parameters_outside_the_module_are_left_alone_and_mismatches_refused() -> None:
+def test_parameters_outside_the_module_are_left_alone_and_mismatches_refused(compiled: bool) -> None:
     model, other = _Regression(), nn.Linear(3, 3)
     opt = torch.optim.Adam([*model.parameters(), *other.parameters()], lr=1e-2)
-    step = PopulationStep([model], [opt], 5.0)
+    step = PopulationStep([model], [opt], 5.0, compile=compiled)
     before = other.weight.detach().clone()
     step.begin()
     step(*stack_members([_data(0)]))
@@ -113,10 +124,10 @@ def test_parameters_outside_the_module_are_left_alone_and_mismatches_refused() -
         PopulationStep([model, wider], [opt, torch.optim.Adam(wider.parameters())], 5.0)
 
 
-def test_saturated_inputs_give_finite_updates() -> None:
+def test_saturated_inputs_give_finite_updates(compiled: bool) -> None:
     model = _Regression()
     opt = torch.optim.Adam(model.parameters(), lr=1e-2)
-    step = PopulationStep([model], [opt], 5.0)
+    step = PopulationStep([model], [opt], 5.0, compile=compiled)
     x, y = _data(0)
     step.begin()
     stats = step(*stack_members([(x * 1e6, y * 1e6)]))  # huge gradients: the clip bounds the step, no NaN

@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from teamgail.algos import step as step_mod
 from teamgail.algos.ppo import PPOConfig
 from teamgail.cli import main
 from teamgail.errors import TeamGailError
@@ -53,16 +54,28 @@ def _assert_same_run(a: Path, b: Path) -> None:
         torch.testing.assert_close(pa[name], pb[name], rtol=1e-4, atol=1e-5, msg=name)
 
 
-def test_each_member_equals_its_single_run_for_seeds_and_a_per_member_rate(tmp_path: Path) -> None:
+@pytest.mark.parametrize("program", ["autograd", "functional"])
+def test_each_member_equals_its_single_run_for_seeds_and_a_per_member_rate(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, program: str
+) -> None:
+    """autograd: each member's own backward (compile off); functional: the vmapped program --compile compiles,
+    run uncompiled here (it is the same traced function) so the test stays fast; the single runs are eager."""
+    population_tiny = TINY
+    if program == "functional":
+        monkeypatch.setattr(step_mod, "maybe_compile", lambda fn, enabled: fn)
+        population_tiny = dataclasses.replace(TINY, compile=True)
     members = [
         TINY,
         dataclasses.replace(TINY, seed=1),
         dataclasses.replace(TINY, seed=1, ppo=dataclasses.replace(TINY.ppo, lr=3e-3)),
     ]
     names = ["seed-0", "seed-1", "seed-1-lr3e-3"]
-    summaries = pop.train_population(members, tmp_path / "pop", names=names)
+    summaries = pop.train_population(
+        [dataclasses.replace(m, compile=population_tiny.compile) for m in members], tmp_path / "pop", names=names
+    )
     assert [s["seed"] for s in summaries] == [0, 1, 1]
     assert json.loads((tmp_path / "pop" / pop.INDEX).read_text())["members"] == names
+    monkeypatch.undo()
     for cfg, name in zip(members, names):
         run_mod.train(cfg, run_dir=tmp_path / "single" / name)
         member = tmp_path / "pop" / name
@@ -91,7 +104,7 @@ def test_bad_seeds_and_incompatible_members_are_refused_before_anything_is_writt
             pop.parse_seeds(bad)
     assert pop.parse_seeds(" 3, 1,2") == [3, 1, 2]
     wider = dataclasses.replace(TINY, seed=1, model=ModelConfig(hidden=16, critic_hidden=8))
-    with pytest.raises(TeamGailError, match="differ in model.hidden"):
+    with pytest.raises(TeamGailError, match=r"differ in model\.hidden"):
         pop.train_population([TINY, wider], tmp_path / "x")
     no_bc = dataclasses.replace(TINY, seed=1, imitation=dataclasses.replace(TINY.imitation, bc_weight=0.0))
     with pytest.raises(TeamGailError, match="bc_weight is 0 in some members only"):

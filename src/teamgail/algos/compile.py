@@ -1,9 +1,9 @@
-"""Opt-in ``torch.compile`` of the per-minibatch losses (PPO, reconstruction, BC), the hot path of an update.
+"""Opt-in ``torch.compile`` of the PPO minibatch step (algos/step.py), the hot path of an update.
 
 An update is bound by per-operation overhead on CPU (docs/performance.md): hundreds of tiny ops per
-minibatch. Compiling the loss functions fuses their forward and backward into a few kernels, at the
-cost of about a minute of compilation per process. The networks themselves are not wrapped, so
-state dicts and checkpoints are identical with and without compilation.
+minibatch. Compiling the whole step — forward, backward, clip and Adam — fuses it into one program,
+at the cost of about a minute of compilation per process. The networks themselves are not wrapped,
+so state dicts and checkpoints are identical with and without compilation.
 """
 
 from __future__ import annotations
@@ -21,9 +21,14 @@ F = TypeVar("F", bound=Callable[..., object])
 _COMPILERS = ("c++", "g++", "clang++", "cl")
 
 
+def has_compiler() -> bool:
+    """A C++ compiler is on PATH (so ``compile`` can be switched on)."""
+    return any(shutil.which(c) for c in _COMPILERS)
+
+
 def check_compiler() -> None:
     """Raise a one-sentence TeamGailError when no C++ compiler is on PATH (inductor's CPU backend needs one)."""
-    if not any(shutil.which(c) for c in _COMPILERS):
+    if not has_compiler():
         raise TeamGailError("compile needs a C++ compiler (g++ or clang++) on PATH; install one or run without it.")
 
 

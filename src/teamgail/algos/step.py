@@ -34,6 +34,11 @@ def stack_members(batches: Sequence[Any]) -> Any:
     return tree_map(lambda *xs: None if xs[0] is None else torch.stack(xs), batches[0], *batches[1:])
 
 
+def member_slice(batch: Any, k: int) -> Any:
+    """Member ``k``'s slice of a stacked pytree (None leaves stay None)."""
+    return tree_map(lambda x: None if x is None else x[k], batch)
+
+
 def _adam_state(optimizer: torch.optim.Optimizer, p: nn.Parameter) -> dict[str, Tensor]:
     """``torch.optim.Adam``'s state of ``p``, created as its lazy initialisation does."""
     state = optimizer.state[p]
@@ -150,7 +155,7 @@ class PopulationStep:
         ) -> dict[str, Tensor]:
             flat = [p.detach() for p in params]
             if len(self.members) == 1:  # a single run: plain matmuls (vmap's bmm is ~2x slower for one member)
-                one = tree_map(lambda x: None if x is None else x[0], batch)
+                one = member_slice(batch, 0)
                 grads, stats = member_grad([p[0] for p in flat], one)
                 grads, stats = [g.unsqueeze(0) for g in grads], tree_map(lambda x: x.unsqueeze(0), stats)
             else:
@@ -159,8 +164,10 @@ class PopulationStep:
             held = [params[i] for i in trainable], [grads[i] for i in trainable]
             return {**stats, "grad_norm": clip_and_adam(*held, state, lr, active, hyper, all_grads=grads)}
 
+        self.compile, self.modules, self.hyper = compile, list(modules), hyper
         self._update = maybe_compile(update, compile)
         self._stacked: tuple[list[Tensor], list[list[Tensor]]] | None = None
+        self._began = False
 
     @property
     def size(self) -> int:
@@ -169,6 +176,9 @@ class PopulationStep:
 
     def begin(self) -> None:
         """Stack the members' parameters and Adam state into [K, ...] tensors (the steps update those)."""
+        self._began = True
+        if not self.compile:  # eager steps update each member's own tensors in place
+            return
         with torch.no_grad():
             params = [torch.stack(ps) for ps in zip(*self.members)]
             held = [[ps[i] for i in self.trainable] for ps in self.members]
@@ -179,7 +189,10 @@ class PopulationStep:
 
     def end(self) -> None:
         """Write the stacked parameters and Adam state back into the members' modules and optimisers."""
-        assert self._stacked is not None, "end() without begin()"
+        assert self._began, "end() without begin()"
+        self._began = False
+        if self._stacked is None:
+            return
         params, state = self._stacked
         with torch.no_grad():
             for k, (opt, ps) in enumerate(zip(self.optimizers, self.members)):
@@ -191,9 +204,32 @@ class PopulationStep:
 
     def __call__(self, *batch: Any, active: Tensor | None = None) -> dict[str, Tensor]:
         """One step of every member on its slice of ``batch``; a member with ``active`` [K] False is left as it is."""
-        assert self._stacked is not None, "call begin() first"
-        params, state = self._stacked
+        assert self._began, "call begin() first"
         # The rates as a tensor: a changed ``param_groups`` rate (e.g. set by a sweep) needs no recompile.
         lr = torch.tensor([float(opt.param_groups[0]["lr"]) for opt in self.optimizers], dtype=torch.float32)
         on = torch.ones(self.size, dtype=torch.bool) if active is None else active
+        if not self.compile:
+            return self._eager(batch, lr, on)
+        assert self._stacked is not None
+        params, state = self._stacked
         return self._update(params, state, lr, on, batch)
+
+    def _eager(self, batch: tuple[Any, ...], lr: Tensor, on: Tensor) -> dict[str, Tensor]:
+        """Without compilation: each member's gradient by plain autograd on its own module, then
+        ``clip_grad_norm_`` and its own (fused) ``torch.optim.Adam`` — what the compiled program computes
+        (torch.func's wrappers cost more per operation than they save when nothing is compiled)."""
+        per: list[dict[str, Tensor]] = []
+        for k, (module, params, opt) in enumerate(zip(self.modules, self.members, self.optimizers)):
+            loss, stats = module(*member_slice(batch, k))
+            norm = torch.zeros(())
+            if on[k]:
+                for p in params:
+                    p.grad = None
+                loss.backward()
+                norm = nn.utils.clip_grad_norm_(params, self.hyper["max_grad_norm"], foreach=True)
+                opt.param_groups[0]["lr"] = float(lr[k])
+                opt.step()
+                for p in params:
+                    p.grad = None
+            per.append({**stats, "grad_norm": norm.detach()})
+        return stack_members(per)
