@@ -159,7 +159,8 @@ def main() -> None:
     p.add_argument("--iterations", type=int, default=20, help="PPO iterations of each run (4,096 env steps each)")
     p.add_argument("--eval-episodes", type=int, default=500, help="episodes of each final evaluation")
     p.add_argument("--screenshot", type=Path, default=Path("docs/figures/play.png"))
-    p.add_argument("--table", action="store_true", help="only rewrite the table from study.json")
+    p.add_argument("--table", action="store_true", help="only rewrite the table (and --doc's copy) from study.json")
+    p.add_argument("--doc", type=Path, default=Path("docs/play.md"), help="page whose marked table is rewritten")
     p.add_argument("--screenshot-only", action="store_true", help="only write the screenshot")
     args = p.parse_args()
     out: Path = args.out
@@ -168,6 +169,7 @@ def main() -> None:
         study["references"] = references(args.eval_episodes)
         (out / "study.json").write_text(json.dumps(study, indent=2) + "\n")
         (out / "table.md").write_text(table(study["runs"], PLAYERS, study["references"]))
+        update_doc(args.doc, (out / "table.md").read_text())
         return
     screenshot(args.screenshot)
     if args.screenshot_only:
@@ -184,7 +186,18 @@ def main() -> None:
             write(out, args, rows)
     rows.sort(key=lambda r: (list(loaded).index(r["source"]), r["episodes"]))
     write(out, args, rows)
+    update_doc(args.doc, (out / "table.md").read_text())
     print((out / "table.md").read_text())
+
+
+def update_doc(doc: Path, text: str) -> None:
+    """Put the table between ``<!-- play-study:table -->`` markers of ``doc`` (docs/play.md), never typed by hand."""
+    start, end = "<!-- play-study:table -->\n", "<!-- /play-study:table -->"
+    page = doc.read_text()
+    if start not in page or end not in page:
+        raise SystemExit(f"{doc} has no {start.strip()} ... {end} markers for the study's table.")
+    head, rest = page.split(start, 1)
+    doc.write_text(head + start + text.rstrip("\n") + "\n" + end + rest.split(end, 1)[1])
 
 
 _REFS: dict[str, Any] = {}

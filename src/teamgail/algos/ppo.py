@@ -182,7 +182,7 @@ def ppo_loss(
 
 
 class PPOObjective(nn.Module):
-    """L_PPO (+ the extra terms) of a minibatch as one module, so ``make_step`` differentiates it functionally.
+    """L_PPO (+ the extra terms) of a minibatch as one module, the loss a ``PopulationStep`` differentiates.
 
     Its parameters are the policy's, the critic's and the extra terms' modules (each once): the
     one Adam of DESIGN "Losses".
