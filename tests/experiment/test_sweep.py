@@ -13,7 +13,8 @@ import pytest
 from teamgail.errors import TeamGailError
 from teamgail.experiment import run as run_mod
 from teamgail.experiment import sweep as sweep_mod
-from teamgail.experiment.config import TrainConfig
+from teamgail.experiment.config import TrainConfig, resolve, to_dict
+from teamgail.experiment.lock import run_lock
 from teamgail.experiment.spec import load_spec, select, select_each
 from teamgail.experiment.sweep import run_sweep, run_sweeps
 
@@ -218,12 +219,21 @@ def test_compatible_trials_pack_into_populations_and_finish_as_their_own_runs(tm
     assert [len(g) for g in sweep_mod.pack(spec.trials, 1)] == [1, 1, 1, 1]
     with pytest.raises(TeamGailError, match="population-size"):
         sweep_mod.pack(spec.trials, 0)
+    # A group whose trial another process has taken since packing runs each trial alone (busy, not failed).
+    taken = spec.trials[0].run_dir
+    taken.mkdir(parents=True)
+    with run_lock(taken):  # another sweep's run of it has started: its config is there, its lock held
+        (taken / "config.json").write_text(json.dumps(to_dict(resolve(spec.trials[0].config))))
+        rows = sweep_mod.run_group(list(spec.trials[:2]))
+    assert [r["status"] for r in rows] == ["busy", "finished"]
+    (taken / "config.json").unlink()
     report = run_sweep(spec, workers=1, progress=False, population_size=4)
-    assert report["counts"] == {"finished": 4}, report
+    assert report["counts"] == {"finished": 3, "skipped": 1}, report
     for t in spec.trials:
         assert (t.run_dir / "summary.json").is_file() and (t.run_dir / "trial.json").is_file()
         assert not (t.run_dir / "population.json").exists()  # each member is a run of its own
     assert run_sweep(spec, workers=1, progress=False, population_size=4)["counts"] == {"skipped": 4}
+    assert not any((t.run_dir / "error.txt").exists() for t in spec.trials)
 
 
 @pytest.mark.parametrize("population_size", [1, 2])

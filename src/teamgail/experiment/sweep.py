@@ -100,8 +100,10 @@ def _is_new(trial: Trial) -> bool:
 
 def run_group(trials: Sequence[Trial]) -> list[dict[str, Any]]:
     """Run a ``pack`` group: one trial as ``run_trial``, several as one population (all fail together)."""
-    if len(trials) == 1:
-        return [run_trial(trials[0])]
+    # Packed when the sweep started; another process may have taken a trial since: then each goes alone
+    # (run_trial finds it busy, interrupted or done).
+    if len(trials) == 1 or not all(_is_new(t) for t in trials):
+        return [run_trial(t) for t in trials]
     from teamgail.experiment.population import train_population
 
     t0 = time.perf_counter()
