@@ -40,7 +40,7 @@ class Learner:
     cfg: PPOConfig
     """PPO hyperparameters."""
     params: list[nn.Parameter]
-    """Every parameter the optimizer updates (policy, critic, extra modules), for the grad-norm clip."""
+    """Every parameter the optimizer updates (policy, critic, extra modules), each once."""
     optimizer: torch.optim.Optimizer
     """One Adam over ``params`` (DESIGN "Losses")."""
     normalizer: ReturnNormalizer
