@@ -11,28 +11,24 @@ hand. ``--check`` exits 1 when the docs differ from what it would write.
 from __future__ import annotations
 
 import argparse
-import re
 import sys
 from pathlib import Path
+
+from teamgail.analysis.pages import fill_marked, marked_names
 
 ROOT = Path(__file__).resolve().parents[1]
 OUTPUT = ROOT / "bench" / "output"
 DOC = ROOT / "docs" / "performance.md"
-MARKER = re.compile(r"<!-- bench:(?P<name>[\w.-]+) -->\n.*?<!-- /bench:(?P=name) -->", re.S)
 
 
 def render(text: str) -> str:
-    """``text`` with every marked block filled from bench/output/NAME.md (a missing file is an error)."""
-
-    def fill(match: re.Match[str]) -> str:
-        name = match.group("name")
-        path = OUTPUT / f"{name}.md"
+    """``text`` with every ``bench:NAME`` block filled from bench/output/NAME.md (a missing file is an error)."""
+    for marker in marked_names(text, "bench:"):
+        path = OUTPUT / f"{marker.removeprefix('bench:')}.md"
         if not path.is_file():
-            raise SystemExit(f"docs/performance.md names bench output {name!r}, but {path} does not exist.")
-        body = path.read_text().rstrip("\n")
-        return f"<!-- bench:{name} -->\n{body}\n<!-- /bench:{name} -->"
-
-    return MARKER.sub(fill, text)
+            raise SystemExit(f"docs/performance.md names bench output {marker!r}, but {path} does not exist.")
+        text = fill_marked(text, marker, path.read_text())
+    return text
 
 
 def main() -> None:

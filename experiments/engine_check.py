@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from teamgail.analysis.pages import fill_marked
 from teamgail.analysis.stats import bootstrap_ci
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
@@ -26,7 +27,6 @@ PAIRS = {
     "fc-5x5, disc lr 1e-3 (disc-lr)": ("disc-lr/disc-lr-1e-3/env=fc-5x5", "engine-check/fc-5x5-disc-lr-1e-3/default"),
 }
 SEEDS = (0, 1, 2)
-START, END = "<!-- engine-check -->\n", "<!-- /engine-check -->"
 
 
 def _means(run_group: str) -> list[float] | None:
@@ -74,11 +74,10 @@ def main() -> None:
     text = table()
     print(text, end="")
     if args.update is not None:
-        page = args.update.read_text()
-        if START not in page or END not in page:
-            raise SystemExit(f"{args.update} has no {START.strip()} ... {END} markers.")
-        head, rest = page.split(START, 1)
-        args.update.write_text(head + START + text + END + rest.split(END, 1)[1])
+        try:
+            args.update.write_text(fill_marked(args.update.read_text(), "engine-check", text))
+        except ValueError as err:
+            raise SystemExit(f"{args.update}: {err}") from None
 
 
 if __name__ == "__main__":

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from teamgail.analysis.pages import fill_marked
 from teamgail.data.collect import collect_demonstrations
 from teamgail.data.dataset import Demonstrations, load_demonstrations, save_demonstrations
 from teamgail.data.merge import take_episodes
@@ -191,13 +192,11 @@ def main() -> None:
 
 
 def update_doc(doc: Path, text: str) -> None:
-    """Put the table between ``<!-- play-study:table -->`` markers of ``doc`` (docs/play.md), never typed by hand."""
-    start, end = "<!-- play-study:table -->\n", "<!-- /play-study:table -->"
-    page = doc.read_text()
-    if start not in page or end not in page:
-        raise SystemExit(f"{doc} has no {start.strip()} ... {end} markers for the study's table.")
-    head, rest = page.split(start, 1)
-    doc.write_text(head + start + text.rstrip("\n") + "\n" + end + rest.split(end, 1)[1])
+    """Put the table in the ``play-study:table`` block of ``doc`` (docs/play.md), never typed by hand."""
+    try:
+        doc.write_text(fill_marked(doc.read_text(), "play-study:table", text))
+    except ValueError as err:
+        raise SystemExit(f"{doc}: {err}") from None
 
 
 _REFS: dict[str, Any] = {}

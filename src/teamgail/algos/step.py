@@ -153,18 +153,12 @@ class PopulationStep:
         def update(
             params: list[Tensor], state: list[list[Tensor]], lr: Tensor, active: Tensor, batch: tuple[Any, ...]
         ) -> dict[str, Tensor]:
-            flat = [p.detach() for p in params]
-            if len(self.members) == 1:  # a single run: plain matmuls (vmap's bmm is ~2x slower for one member)
-                one = member_slice(batch, 0)
-                grads, stats = member_grad([p[0] for p in flat], one)
-                grads, stats = [g.unsqueeze(0) for g in grads], tree_map(lambda x: x.unsqueeze(0), stats)
-            else:
-                dims = tree_map(lambda x: None if x is None else 0, batch)  # None leaves (no BC batch) unbatched
-                grads, stats = vmap(member_grad, in_dims=(0, dims))(flat, batch)
+            dims = tree_map(lambda x: None if x is None else 0, batch)  # None leaves (no BC batch) unbatched
+            grads, stats = vmap(member_grad, in_dims=(0, dims))([p.detach() for p in params], batch)
             held = [params[i] for i in trainable], [grads[i] for i in trainable]
             return {**stats, "grad_norm": clip_and_adam(*held, state, lr, active, hyper, all_grads=grads)}
 
-        self.compile, self.modules, self.hyper = compile, list(modules), hyper
+        self.compile, self.modules, self.max_grad_norm = compile, list(modules), max_grad_norm
         self._update = maybe_compile(update, compile)
         self._stacked: tuple[list[Tensor], list[list[Tensor]]] | None = None
         self._began = False
@@ -205,16 +199,16 @@ class PopulationStep:
     def __call__(self, *batch: Any, active: Tensor | None = None) -> dict[str, Tensor]:
         """One step of every member on its slice of ``batch``; a member with ``active`` [K] False is left as it is."""
         assert self._began, "call begin() first"
-        # The rates as a tensor: a changed ``param_groups`` rate (e.g. set by a sweep) needs no recompile.
-        lr = torch.tensor([float(opt.param_groups[0]["lr"]) for opt in self.optimizers], dtype=torch.float32)
         on = torch.ones(self.size, dtype=torch.bool) if active is None else active
         if not self.compile:
-            return self._eager(batch, lr, on)
+            return self._eager(batch, on)
         assert self._stacked is not None
         params, state = self._stacked
+        # The rates as a tensor: a changed ``param_groups`` rate (e.g. set by a sweep) needs no recompile.
+        lr = torch.tensor([float(opt.param_groups[0]["lr"]) for opt in self.optimizers], dtype=torch.float32)
         return self._update(params, state, lr, on, batch)
 
-    def _eager(self, batch: tuple[Any, ...], lr: Tensor, on: Tensor) -> dict[str, Tensor]:
+    def _eager(self, batch: tuple[Any, ...], on: Tensor) -> dict[str, Tensor]:
         """Without compilation: each member's gradient by plain autograd on its own module, then
         ``clip_grad_norm_`` and its own (fused) ``torch.optim.Adam`` — what the compiled program computes
         (torch.func's wrappers cost more per operation than they save when nothing is compiled)."""
@@ -226,8 +220,7 @@ class PopulationStep:
                 for p in params:
                     p.grad = None
                 loss.backward()
-                norm = nn.utils.clip_grad_norm_(params, self.hyper["max_grad_norm"], foreach=True)
-                opt.param_groups[0]["lr"] = float(lr[k])
+                norm = nn.utils.clip_grad_norm_(params, self.max_grad_norm, foreach=True)
                 opt.step()
                 for p in params:
                     p.grad = None

@@ -1,4 +1,4 @@
-"""Typed, frozen run configs (the CLI is generated from them by tyro), thesis presets, and JSON round trips.
+"""Typed, frozen run configs (the CLI is generated from them by tyro), thesis presets, and loading config.json.
 
 Fields that the thesis sets per difficulty (Appendix A, Table 1) default to ``None`` = "from the
 preset"; ``resolve`` returns a new, fully specified config — the one saved as config.json, so a
@@ -12,11 +12,13 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, cast, get_args
+from typing import Literal, cast
 
 from teamgail.algos.ppo import PPOConfig
 from teamgail.envs.registry import check_env_id, is_user_env
 from teamgail.errors import TeamGailError
+from teamgail.experiment.config_json import from_dict as from_dict
+from teamgail.experiment.config_json import to_dict as to_dict
 from teamgail.experiment.device import check_device
 
 Method = Literal["rl", "ours", "nocomm-lfd", "comm-lfd", "control"]
@@ -317,29 +319,6 @@ def _validate_imitation(cfg: TrainConfig) -> None:
             raise TeamGailError("the control method uses no demonstrations; drop --demos and imitation.bc.")
 
 
-def to_dict(cfg: Any) -> dict[str, Any]:
-    """A JSON-ready dict of a (nested) config dataclass."""
-    return json.loads(json.dumps(dataclasses.asdict(cfg), default=str))
-
-
-def from_dict(cls: type, data: Any, where: str = "config") -> Any:
-    """Rebuild a config dataclass from plain JSON data, checking every key and type (never evaluates text)."""
-    if not isinstance(data, dict):
-        raise TeamGailError(f"{where} must be a JSON object, got {type(data).__name__}.")
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - set(fields))
-    if unknown:
-        raise TeamGailError(f"{where} has unknown field(s) {', '.join(unknown)}.")
-    kwargs: dict[str, Any] = {}
-    hints = _hints(cls)
-    for name, value in data.items():
-        kwargs[name] = _coerce(hints[name], value, f"{where}.{name}")
-    try:
-        return cls(**kwargs)
-    except TypeError as err:
-        raise TeamGailError(f"{where} is incomplete: {err}.") from None
-
-
 def load_config(path: Path) -> TrainConfig:
     """Read a config.json written by a run (TeamGailError when missing, unreadable or malformed)."""
     try:
@@ -355,55 +334,3 @@ def load_config(path: Path) -> TrainConfig:
     cfg = from_dict(TrainConfig, data, where=str(path))
     validate(cfg)
     return cfg
-
-
-def _hints(cls: type) -> dict[str, Any]:
-    import typing
-
-    return typing.get_type_hints(cls)
-
-
-def _coerce(tp: Any, value: Any, where: str) -> Any:
-    """Check a JSON value against a field type (int, float, bool, str, Literal, Optional, nested dataclass)."""
-    import types
-    import typing
-
-    origin = typing.get_origin(tp)
-    if origin in (typing.Union, types.UnionType):
-        options = get_args(tp)
-        if value is None and type(None) in options:
-            return None
-        errors = []
-        for option in (o for o in options if o is not type(None)):
-            try:
-                return _coerce(option, value, where)
-            except TeamGailError as err:
-                errors.append(str(err))
-        raise TeamGailError(errors[0] if errors else f"{where} has an invalid value {value!r}.")
-    if origin is Literal:
-        if value not in get_args(tp):
-            raise TeamGailError(f"{where} must be one of {', '.join(map(repr, get_args(tp)))}, got {value!r}.")
-        return value
-    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
-        return from_dict(tp, value, where)
-    if origin is tuple:  # tuple[X, ...], stored as a JSON list
-        if not isinstance(value, list):
-            raise TeamGailError(f"{where} must be a list, got {value!r}.")
-        return tuple(_coerce(get_args(tp)[0], v, f"{where}[{i}]") for i, v in enumerate(value))
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise TeamGailError(f"{where} must be true or false, got {value!r}.")
-        return value
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise TeamGailError(f"{where} must be an integer, got {value!r}.")
-        return value
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise TeamGailError(f"{where} must be a number, got {value!r}.")
-        return float(value)
-    if tp is str:
-        if not isinstance(value, str):
-            raise TeamGailError(f"{where} must be a string, got {value!r}.")
-        return value
-    raise TeamGailError(f"{where} has an unsupported type {tp!r}.")

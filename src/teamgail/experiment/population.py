@@ -67,20 +67,34 @@ def _flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
     return out
 
 
+def _shared(cfg: TrainConfig) -> dict[str, Any]:
+    """What members of one population must share: the resolved config's flat fields without the free ones,
+    plus whether each loss term that enters the step as data (λ1, λ2) is on."""
+    flat = _flat(to_dict(cfg))
+    kept = {k: v for k, v in flat.items() if k not in FREE}
+    return kept | {f"{k} > 0": bool(flat.get(k)) for k in ("imitation.bc_weight", "imitation.reconstruction")}
+
+
+def population_key(cfg: TrainConfig) -> str:
+    """``_shared`` as one string: configs with equal keys can train as one population."""
+    return json.dumps(_shared(cfg), sort_keys=True, default=str)
+
+
 def check_compatible(configs: Sequence[TrainConfig]) -> None:
     """Refuse, in one sentence, resolved configs that cannot share one batched model (other shapes or losses)."""
-    first = _flat(to_dict(configs[0]))
+    first = _shared(configs[0])
     for cfg in configs[1:]:
-        other = _flat(to_dict(cfg))
+        other = _shared(cfg)
         for key in sorted(set(first) | set(other)):
-            if key not in FREE and first.get(key) != other.get(key):
+            if first.get(key) != other.get(key):
+                if key.endswith(" > 0"):
+                    raise TeamGailError(
+                        f"these runs cannot train as one population: {key[:-4]} is 0 in some members only."
+                    )
                 raise TeamGailError(
                     f"these runs cannot train as one population: they differ in {key} "
                     f"({first.get(key)!r} vs {other.get(key)!r})."
                 )
-        for key in ("imitation.bc_weight", "imitation.reconstruction"):  # a term on in some members only
-            if bool(first.get(key)) != bool(other.get(key)):
-                raise TeamGailError(f"these runs cannot train as one population: {key} is 0 in some members only.")
 
 
 def member_dirs(out: Path, seeds: Sequence[int]) -> list[Path]:
@@ -123,14 +137,6 @@ def train_population(
         built = [setup_run(cfg, d) for cfg, d in zip(cfgs, dirs)]
         recorders = [RunRecorder(cfg, d, lrn, im, None) for cfg, d, (lrn, im) in zip(cfgs, dirs, built)]
         return _loop(recorders, progress)
-
-
-def population_key(cfg: TrainConfig) -> str:
-    """What members of one population must share (a resolved config without the free fields), as one string."""
-    flat = _flat(to_dict(cfg))
-    kept = {k: v for k, v in flat.items() if k not in FREE}
-    kept |= {f"{k}>0": bool(flat.get(k)) for k in ("imitation.bc_weight", "imitation.reconstruction")}
-    return json.dumps(kept, sort_keys=True, default=str)
 
 
 def is_population(path: Path) -> bool:

@@ -19,7 +19,7 @@ from typing import Any
 from teamgail.errors import TeamGailError
 from teamgail.experiment.config import TrainConfig
 from teamgail.experiment.spec import Trial
-from teamgail.experiment.sweep import ResultFn, pack, run_group
+from teamgail.experiment.trials import ResultFn, pack, run_group
 
 RESULT_KEYS = ("trial", "run_dir", "same_as", "status", "seconds", "final_eval_mean_steps", "env_steps", "error")
 """The fields of ``run_trial``'s result row (Tune adds its own bookkeeping keys to each report);
