@@ -2,8 +2,8 @@
 
 - ``reward_fn``: r_i from the *current* discriminator's logits on the fresh rollout, no grad
   (Algorithm 1 line 5; computed before this iteration's discriminator steps, DESIGN step 2);
-- ``on_rollout``: ``rollout_steps // 128`` discriminator steps of 128 policy + 128 expert
-  transitions (DESIGN step 3);
+- ``on_rollout``: the discriminator steps of 128 policy + 128 expert transitions — ``rollout_steps // 128``
+  of them (each rollout transition once, DESIGN step 3), or a given count such as one per PPO minibatch;
 - with absorbing states (DAC, discriminators/absorbing.py) the reward also gets γ r_a / (1 - γ) at
   terminated steps and the absorbing logit takes one step per discriminator step;
 - ``extra_loss``: λ1·L_R on the PPO minibatch's own forward pass (``mb.out`` logits and messages,
@@ -37,9 +37,16 @@ class AuxTerms:
     """λ1·L_R on the PPO minibatch's own forward pass + λ2·L_BC on the next demo segments (an ``ExtraLoss``)."""
 
     def __init__(
-        self, reverse: nn.Module | None, rec_weight: float, bc: SegmentSampler | None, bc_weight: float
+        self,
+        reverse: nn.Module | None,
+        rec_weight: float,
+        bc: SegmentSampler | None,
+        bc_weight: float,
+        rec_reduction: str = "mean",
     ) -> None:
         self.reverse, self.rec_weight, self.bc, self.bc_weight = reverse, rec_weight, bc, bc_weight
+        self.rec_reduction = rec_reduction
+        """How L_R reduces the message dimensions (``reconstruction_loss``'s ``reduction``)."""
 
     def modules(self) -> dict[str, nn.Module]:
         """The reverse model, trained end to end with the policy (thesis §4.3), when λ1 > 0."""
@@ -59,7 +66,7 @@ class AuxTerms:
         loss, stats = torch.zeros(()), {}
         if "reverse" in modules:
             assert mb.out is not None
-            rec = reconstruction_loss(modules["reverse"], mb.out.logits, mb.out.messages)
+            rec = reconstruction_loss(modules["reverse"], mb.out.logits, mb.out.messages, reduction=self.rec_reduction)
             loss, stats["rec_loss"] = loss + weights[0] * rec, rec.detach()
         if segments is not None:
             logp, h_last = bc_log_probs(policy, segments)
@@ -90,11 +97,16 @@ class Imitation:
         disc_batch: int = 128,
         absorbing: AbsorbingState | None = None,
         expert_absorbing_share: float = 0.0,
+        disc_steps: int | None = None,
+        rec_reduction: str = "mean",
     ) -> None:
         """``expert`` samples demo transitions (None only for an untrained discriminator); ``generator`` shuffles
         the rollout's transitions; ``rec_weight`` λ1 needs ``reverse``; ``bc_weight`` λ2 > 0 needs ``bc``;
         ``absorbing`` turns on absorbing
-        states, ``expert_absorbing_share`` being the demos' share of absorbing transitions (``absorbing_share``)."""
+        states, ``expert_absorbing_share`` being the demos' share of absorbing transitions (``absorbing_share``);
+        ``disc_steps`` discriminator steps per iteration (None: ``rollout_steps // disc_batch``)."""
+        if disc_steps is not None and disc_steps < 1:
+            raise TeamGailError(f"disc_steps must be a positive integer, got {disc_steps}.")
         if trainer.optimizer is not None and expert is None:
             raise TeamGailError("a trained discriminator needs demonstrations (an expert sampler).")
         if rec_weight < 0 or bc_weight < 0:
@@ -105,9 +117,10 @@ class Imitation:
             raise TeamGailError("online behavioural cloning (λ2 > 0) needs a demo segment sampler.")
         self.policy, self.trainer, self.expert, self.generator = policy, trainer, expert, generator
         self.transform, self.reverse, self.rec_weight = transform, reverse, rec_weight
-        self.bc, self.bc_weight, self.disc_batch = bc, bc_weight, disc_batch
+        self.bc, self.bc_weight, self.disc_batch, self.disc_steps = bc, bc_weight, disc_batch, disc_steps
         self.absorbing, self.expert_absorbing_share = absorbing, expert_absorbing_share
-        self.terms = AuxTerms(reverse, rec_weight, bc, bc_weight) if rec_weight > 0 or bc_weight > 0 else None
+        terms = AuxTerms(reverse, rec_weight, bc, bc_weight, rec_reduction)
+        self.terms = terms if rec_weight > 0 or bc_weight > 0 else None
         """λ1·L_R + λ2·L_BC, added to L_PPO in each minibatch step (None when both weights are 0)."""
         self._sums: dict[str, Tensor] = {}
         self._counts: dict[str, int] = {}
@@ -125,9 +138,10 @@ class Imitation:
         return rewards
 
     def on_rollout(self, buf: RolloutBuffer) -> dict[str, float]:
-        """``num_steps // disc_batch`` discriminator steps on the rollout (each transition once) and the demos."""
+        """``disc_steps`` (default ``num_steps // disc_batch``: each transition once) discriminator steps on the
+        rollout and the demos."""
         policy_side = rollout_sampler(buf, self.generator)
-        steps = steps_per_rollout(buf.num_steps, self.disc_batch)
+        steps = self.disc_steps or steps_per_rollout(buf.num_steps, self.disc_batch)
         stats = self.trainer.train(policy_side, self.expert, steps, self.disc_batch)
         if self.absorbing is not None:
             stats |= self.absorbing.fit(self.expert_absorbing_share, absorbing_share(buf.terminated), steps)

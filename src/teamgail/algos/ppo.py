@@ -54,6 +54,9 @@ class PPOConfig:
     """Weight of the MSE value loss (policy and critic parameters are disjoint, so it mainly matters via the clip)."""
     entropy_coef: float = 0.0
     """Weight of the entropy bonus (the thesis uses none)."""
+    bootstrap_truncated: bool = True
+    """At the time limit, bootstrap from the critic's value of the final observation (False: treat the time limit
+    as the end of the task, as the reference code does; the thesis does not say)."""
     normalize_rewards: bool = True
     """Divide rewards by the running std of the discounted return (``ReturnNormalizer``)."""
     target_kl: float | None = None
@@ -144,7 +147,14 @@ def compute_advantages(
     last = critic(buf.last_obs, buf.last_actions)
     final = critic(buf.final_obs, buf.final_actions)
     nv = next_values(values, last, buf.truncated, final)
+    if not cfg.bootstrap_truncated:  # the time limit read as termination: no future after it
+        return gae(rewards, values, nv, buf.done, torch.zeros_like(buf.truncated), cfg.gamma, cfg.gae_lambda)
     return gae(rewards, values, nv, buf.terminated, buf.truncated, cfg.gamma, cfg.gae_lambda)
+
+
+def minibatches_per_epoch(cfg: PPOConfig) -> int:
+    """⌈S / B⌉ minibatches in one pass over a rollout of S = rollout_steps / L segments."""
+    return -(-(cfg.rollout_steps // cfg.segment_length) // cfg.batch_segments)
 
 
 def normalize_per_agent(adv: Tensor, eps: float = 1e-8) -> Tensor:

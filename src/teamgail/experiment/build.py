@@ -7,6 +7,7 @@ import torch
 from torch import nn
 
 from teamgail.algos.imitation import Imitation
+from teamgail.algos.ppo import minibatches_per_epoch
 from teamgail.algos.trainer import Hooks, Learner, make_learner
 from teamgail.data.dataset import Demonstrations
 from teamgail.data.samplers import demo_sampler, segment_sampler
@@ -151,6 +152,9 @@ def build_imitation(
         disc_batch=im.disc_batch,
         absorbing=absorbing,
         expert_absorbing_share=share,
+        # The thesis' reading (§4.4): one discriminator step with each PPO minibatch.
+        disc_steps=cfg.ppo.epochs * minibatches_per_epoch(cfg.ppo) if im.disc_schedule == "minibatch" else None,
+        rec_reduction=im.reconstruction_reduction,
     )
 
 

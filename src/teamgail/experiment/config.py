@@ -78,7 +78,11 @@ class ImitationConfig:
     disc_hidden: int = 64
     """Width of the discriminator's 2-layer MLP."""
     disc_batch: int = 128
-    """Policy and expert transitions per discriminator step (rollout_steps // disc_batch steps per iteration)."""
+    """Policy and expert transitions per discriminator step."""
+    disc_schedule: Literal["rollout", "minibatch"] = "rollout"
+    """Discriminator steps per iteration: rollout = rollout_steps // disc_batch, each rollout transition once (the
+    reference code's schedule, 32 easy); minibatch = one per PPO minibatch, epochs × minibatches per epoch (192
+    easy), the reading of thesis §4.4, where a minibatch updates "the discriminator and the policy simultaneously"."""
     reward: RewardKind = "log_d"
     """Reward from the logit ℓ: log_d = log D (≤ 0, per-step cost), neg_log_one_minus_d = -log(1-D), logit = ℓ."""
     absorbing: bool = False
@@ -86,6 +90,9 @@ class ImitationConfig:
     r_a being the reward of a learned absorbing-state logit, so ending an episode early no longer pays by itself."""
     reconstruction: float | None = None
     """λ1, weight of the reconstruction loss L_R (preset: 0.1 easy, 0.01 medium/hard; 0 for nocomm-lfd)."""
+    reconstruction_reduction: Literal["mean", "sum"] = "mean"
+    """L_R over the M message dimensions: mean (the reference code's; λ1 then acts M times weaker) or sum (the
+    squared norm of thesis Eq. 3)."""
     reverse_hidden: int = 64
     """Width of the reverse (reconstruction) model; the thesis does not give it. 64 like the discriminator:
     at H = 256 the attention reverse model cost as much as the policy update (measured, medium preset)."""

@@ -151,8 +151,13 @@ def make_reverse(
     raise TeamGailError(f"no reverse model for comm mode {comm!r}; reconstruction needs 'concat' or 'attention'.")
 
 
-def reconstruction_loss(model: nn.Module, logits: Tensor, messages: Tensor, detach_targets: bool = False) -> Tensor:
+def reconstruction_loss(
+    model: nn.Module, logits: Tensor, messages: Tensor, detach_targets: bool = False, reduction: str = "mean"
+) -> Tensor:
     """L_R = mean_i ||g_i(logits, m_{-i}) - m_i||² / M over all leading dims: logits [..., N, A], messages [..., N, M].
+
+    ``reduction`` "mean" divides the squared norm by M (the reference code's ``.pow(2).mean()``); "sum" keeps
+    Eq. 3's squared norm, M times larger for the same λ1.
 
     Trained end to end (thesis §4.3: "the policy and reverse model are trained together in an
     end-to-end fashion"): by default the targets m_i are NOT detached, so the policy gets gradient
@@ -161,4 +166,9 @@ def reconstruction_loss(model: nn.Module, logits: Tensor, messages: Tensor, deta
     stops the last path, for ablation.
     """
     target = messages.detach() if detach_targets else messages
-    return (model(logits, messages) - target).pow(2).mean()
+    squared = (model(logits, messages) - target).pow(2)
+    if reduction == "sum":
+        return squared.sum(-1).mean()
+    if reduction != "mean":
+        raise ValueError(f"reduction must be 'mean' or 'sum', got {reduction!r}")
+    return squared.mean()
