@@ -26,7 +26,7 @@ import torch
 PARTS = {
     "collect (rollout, eager)": ("collect_rollout", "teamgail"),
     "rewards from the discriminator": ("reward_fn", "teamgail"),
-    "discriminator steps": ("on_rollout", "teamgail"),
+    "discriminator steps": ("fit_reward", "teamgail"),
     "  of which their backward": ("backward", "_tensor"),
     "GAE with the current critic (per epoch)": ("compute_advantages", "teamgail"),
     "minibatches cut from the rollout": ("_minibatch", "teamgail"),

@@ -32,7 +32,6 @@ def _one_iteration(compile: bool) -> tuple[dict[str, float], dict[str, torch.Ten
     learner, imitation = build_run(cfg, demos)
     assert imitation is not None
     stats = train_iteration(learner, **imitation.hooks())
-    stats.update(imitation.pop_stats())
     params = {f"policy.{k}": v.detach().clone() for k, v in learner.policy.state_dict().items()}
     params.update({f"critic.{k}": v.detach().clone() for k, v in learner.critic.state_dict().items()})
     return stats, params

@@ -60,7 +60,7 @@ def test_minibatches_per_epoch_counts_the_update_loop() -> None:
 def test_discriminator_schedule_sets_the_steps_per_iteration(demos, schedule: str, steps: int) -> None:
     _, imitation, buf = _rollout(_cfg(disc_schedule=schedule, disc_lr=1e-3), demos)
     before = [p.detach().clone() for p in imitation.trainer.disc.parameters()]
-    stats = imitation.on_rollout(buf)
+    stats = imitation.fit_reward(buf)
     assert stats["disc_steps"] == steps
     assert any(not torch.equal(a, b) for a, b in zip(before, imitation.trainer.disc.parameters()))
 

@@ -68,7 +68,7 @@ def test_discriminator_hook_reduces_the_loss_on_the_runs_data(pcp: dict, kind: s
     im = _imitation(pcp, kind)
     before = _pool_loss(im, pcp)
     for _ in range(16):
-        stats = im.on_rollout(pcp["buf"])
+        stats = im.fit_reward(pcp["buf"])
     assert stats["disc_steps"] == 512 // 128
     after = _pool_loss(im, pcp)
     assert after < before - 0.05, (before, after)
@@ -81,15 +81,14 @@ def test_rewards_come_from_the_current_discriminator_without_grad(pcp: dict) -> 
     assert r.shape == buf.actions.shape and not r.requires_grad and bool((r <= 0).all())
     with torch.no_grad():
         assert torch.allclose(r, log_d(im.trainer.disc(buf.obs, buf.actions)))
-    im.on_rollout(buf)  # the discriminator changes, so do the rewards
+    im.fit_reward(buf)  # the discriminator changes, so do the rewards
     assert not torch.allclose(r, im.reward_fn(buf))
-    assert set(im.pop_stats()) == {"imitation_reward"} and im.pop_stats() == {}
 
 
 def test_control_discriminator_never_changes_and_needs_no_demos(pcp: dict) -> None:
     im = _imitation(pcp, "control")
     before = [p.clone() for p in im.trainer.disc.parameters()]
-    stats = im.on_rollout(pcp["buf"])
+    stats = im.fit_reward(pcp["buf"])
     assert stats["disc_steps"] == 0
     assert all(torch.equal(a, b) for a, b in zip(before, im.trainer.disc.parameters()))
     with pytest.raises(TeamGailError, match="needs demonstrations"):
@@ -156,12 +155,12 @@ def test_hooks_skip_the_extra_loss_without_weights(pcp: dict) -> None:
 
 def test_state_round_trip_resumes_the_discriminator_exactly(pcp: dict) -> None:
     a = _imitation(pcp)
-    a.on_rollout(pcp["buf"])
+    a.fit_reward(pcp["buf"])
     state = copy.deepcopy(a.state_dict())  # a state_dict aliases the live tensors; a checkpoint is a copy
-    a.on_rollout(pcp["buf"])
+    a.fit_reward(pcp["buf"])
     b = _imitation(pcp)
     b.load_state_dict(state)
-    b.on_rollout(pcp["buf"])
+    b.fit_reward(pcp["buf"])
     assert all(torch.equal(x, y) for x, y in zip(a.trainer.disc.parameters(), b.trainer.disc.parameters()))
 
 
@@ -176,14 +175,14 @@ def test_absorbing_states_add_the_terminal_reward_and_learn_from_episode_ends(pc
     extra = im.reward_fn(buf) - plain.reward_fn(buf)
     want = buf.terminated.unsqueeze(-1).float() * (0.99 / 0.01 * math.log(0.5))  # logit 0 at the start
     assert torch.allclose(extra, want.expand_as(extra), atol=1e-4)
-    stats = im.on_rollout(buf)
+    stats = im.fit_reward(buf)
     # The expert ends its episodes sooner than a random policy, so s_a is scored expert-like.
     assert share > stats["absorbing_share_policy"] > 0 and stats["absorbing_logit"] > 0
     state = copy.deepcopy(im.state_dict())
-    im.on_rollout(buf)
+    im.fit_reward(buf)
     resumed = make()
     resumed.load_state_dict(state)
-    resumed.on_rollout(buf)
+    resumed.fit_reward(buf)
     assert torch.equal(im.absorbing.logit, resumed.absorbing.logit)
     with pytest.raises(TeamGailError, match="lacks absorbing"):
         resumed.load_state_dict(plain.state_dict())

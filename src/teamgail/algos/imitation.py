@@ -2,7 +2,7 @@
 
 - ``reward_fn``: r_i from the *current* discriminator's logits on the fresh rollout, no grad
   (Algorithm 1 line 5; computed before this iteration's discriminator steps, DESIGN step 2);
-- ``on_rollout``: the discriminator steps of 128 policy + 128 expert transitions — ``rollout_steps // 128``
+- ``fit_reward``: the discriminator steps of 128 policy + 128 expert transitions — ``rollout_steps // 128``
   of them (each rollout transition once, DESIGN step 3), or a given count such as one per PPO minibatch;
 - with absorbing states (DAC, discriminators/absorbing.py) the reward also gets γ r_a / (1 - γ) at
   terminated steps and the absorbing logit takes one step per discriminator step;
@@ -122,22 +122,15 @@ class Imitation:
         terms = AuxTerms(reverse, rec_weight, bc, bc_weight, rec_reduction)
         self.terms = terms if rec_weight > 0 or bc_weight > 0 else None
         """λ1·L_R + λ2·L_BC, added to L_PPO in each minibatch step (None when both weights are 0)."""
-        self._sums: dict[str, Tensor] = {}
-        self._counts: dict[str, int] = {}
-
-    def _record(self, key: str, value: Tensor) -> None:
-        self._sums[key] = self._sums[key] + value.detach() if key in self._sums else value.detach()
-        self._counts[key] = self._counts.get(key, 0) + 1
 
     def reward_fn(self, buf: RolloutBuffer) -> Tensor:
         """Per-agent rewards [T, E, N] of the rollout from the current discriminator's logits (no grad)."""
         rewards = imitation_reward(self.trainer.disc, buf.obs, buf.actions, self.transform)
-        self._record("imitation_reward", rewards.mean())
         if self.absorbing is not None:  # the reward of s_a for ever after each terminated step (DAC)
             rewards = self.absorbing.add_to(rewards, buf.terminated, self.transform)
         return rewards
 
-    def on_rollout(self, buf: RolloutBuffer) -> dict[str, float]:
+    def fit_reward(self, buf: RolloutBuffer) -> dict[str, float]:
         """``disc_steps`` (default ``num_steps // disc_batch``: each transition once) discriminator steps on the
         rollout and the demos."""
         policy_side = rollout_sampler(buf, self.generator)
@@ -149,13 +142,7 @@ class Imitation:
 
     def hooks(self) -> Hooks:
         """Keyword arguments for ``train_iteration`` (``extra_loss`` None when λ1 = λ2 = 0)."""
-        return {"reward_fn": self.reward_fn, "on_rollout": self.on_rollout, "extra_loss": self.terms}
-
-    def pop_stats(self) -> dict[str, float]:
-        """Means of the values recorded since the last call (imitation_reward, rec_loss, bc_loss)."""
-        out = {k: float(v) / self._counts[k] for k, v in self._sums.items()}
-        self._sums, self._counts = {}, {}
-        return out
+        return {"reward_fn": self.reward_fn, "fit_reward": self.fit_reward, "extra_loss": self.terms}
 
     def state_dict(self) -> dict[str, Any]:
         """Discriminator, its optimiser, reverse model, samplers and generator (tensors and plain containers)."""

@@ -28,7 +28,7 @@ from teamgail.nn.policy import TeamPolicy, UnrollOut
 
 @dataclass(frozen=True)
 class PPOConfig:
-    """Recurrent PPO hyperparameters (thesis Appendix A, Table 1)."""
+    """Recurrent PPO hyperparameters (thesis Appendix A, Table 1, where given; each default says where not)."""
 
     rollout_steps: int = 4096
     """Transitions per iteration over all copies (T = rollout_steps // E steps per copy)."""
@@ -45,7 +45,8 @@ class PPOConfig:
     gae_lambda: float = 0.5
     """GAE λ."""
     lr: float = 1e-3
-    """Adam learning rate of policy + critic (+ any extra modules)."""
+    """Adam learning rate of policy + critic (+ any extra modules). Table 1 gives the range it was tuned over,
+    [1e-4, 1e-3], not a value: 1e-3 is its upper end."""
     adam_eps: float = 1e-5
     """Adam ε."""
     max_grad_norm: float = 5.0
@@ -53,7 +54,7 @@ class PPOConfig:
     value_coef: float = 0.5
     """Weight of the MSE value loss (policy and critic parameters are disjoint, so it mainly matters via the clip)."""
     entropy_coef: float = 0.0
-    """Weight of the entropy bonus (the thesis uses none)."""
+    """Weight of the entropy bonus (Table 1 lists none; 0 keeps it out)."""
     bootstrap_truncated: bool = True
     """At the time limit, bootstrap from the critic's value of the final observation (False: treat the time limit
     as the end of the task, as the reference code does; the thesis does not say)."""

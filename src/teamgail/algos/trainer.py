@@ -23,8 +23,8 @@ from teamgail.nn.policy import TeamPolicy
 
 RewardFn = Callable[[RolloutBuffer], Tensor]
 """Per-agent rewards [T, E, N] of a rollout (e.g. the discriminator's ``log D``); called without grad."""
-RolloutHook = Callable[[RolloutBuffer], dict[str, float]]
-"""Work on the fresh rollout before PPO (e.g. the discriminator steps); returns stats to log."""
+FitReward = Callable[[RolloutBuffer], dict[str, float]]
+"""Fit the learned reward to the fresh rollout before PPO (the discriminator steps); returns stats to log."""
 
 
 @dataclass
@@ -72,8 +72,8 @@ class Hooks(TypedDict, total=False):
 
     reward_fn: RewardFn | None
     """The per-step reward instead of the env's (e.g. the discriminator's)."""
-    on_rollout: RolloutHook | None
-    """Work on the fresh rollout before PPO (the discriminator steps)."""
+    fit_reward: FitReward | None
+    """Fit the learned reward to the fresh rollout before PPO (the discriminator steps)."""
     extra_loss: ExtraLoss | None
     """Loss terms added to L_PPO in each minibatch step (reconstruction, online BC)."""
 
@@ -181,15 +181,16 @@ def _collect(learner: Learner, hooks: Hooks) -> tuple[RolloutBuffer, Tensor, dic
         learner.env, learner.policy, learner.carry, cfg.rollout_steps, learner.generator, cfg.segment_length
     )
     # 2. Rewards: the environment's, or a learned one (the discriminator's in GAIL runs), without grad.
-    reward_fn, on_rollout = hooks.get("reward_fn"), hooks.get("on_rollout")
+    reward_fn, fit_reward = hooks.get("reward_fn"), hooks.get("fit_reward")
     with torch.no_grad():
         rewards = buf.rewards if reward_fn is None else reward_fn(buf)
+    learned = {} if reward_fn is None else {"imitation_reward": float(rewards.mean())}  # before normalisation
     # 3. Normalise by the running std of the discounted return (reset at episode ends, no mean shift).
     if cfg.normalize_rewards:
         rewards = learner.normalizer(rewards, buf.done)
-    # 4. Work on the fresh rollout before PPO, e.g. the discriminator steps (DESIGN step 3).
+    # 4. Fit the learned reward to the fresh rollout before PPO: the discriminator steps (DESIGN step 3).
     t0 = time.perf_counter()
-    hook_stats = on_rollout(buf) if on_rollout is not None else {}
+    hook_stats = learned | (fit_reward(buf) if fit_reward is not None else {})
     return buf, rewards, hook_stats, time.perf_counter() - t0
 
 
@@ -197,11 +198,11 @@ def train_iteration(
     learner: Learner,
     reward_fn: RewardFn | None = None,
     extra_loss: ExtraLoss | None = None,
-    on_rollout: RolloutHook | None = None,
+    fit_reward: FitReward | None = None,
 ) -> dict[str, float]:
     """One iteration: collect → reward → normalise → hooks → PPO epochs → stats (episode stats are those of
     episodes finished in this rollout); a population of one, so it computes what a population member does."""
-    hooks: Hooks = {"reward_fn": reward_fn, "extra_loss": extra_loss, "on_rollout": on_rollout}
+    hooks: Hooks = {"reward_fn": reward_fn, "extra_loss": extra_loss, "fit_reward": fit_reward}
     return learner.alone(hooks).iteration()[0]
 
 

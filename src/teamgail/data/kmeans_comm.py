@@ -2,7 +2,9 @@
 
 The demonstrations hold no communication, but the ``comm-lfd`` baseline talks through the env's
 Discrete(26) comm action (``envs.comm.DiscreteComm``), so the discriminator would see different
-spaces for the expert and the policy. The thesis fills the gap with a heuristic message:
+spaces for the expert and the policy. The thesis fills the gap with a heuristic message, a K-means cluster
+index of each agent's last k = 2 observations (Appendix B); the number of clusters (26), the product action
+and comm-lfd's local discriminator are the reference code's choices, which the thesis does not give:
 
 - per agent class, K-means with V = 26 clusters over ``[o_i(t), o_i(t-1)]`` (the previous encoded
   observation zero-padded at an episode start), all agents and steps of the class pooled, fixed seed;

@@ -163,4 +163,4 @@ class EnvRewardBC(Imitation):
 
     def hooks(self) -> Hooks:
         """Only ``extra_loss`` (None without online BC, e.g. bc pretrain)."""
-        return {"reward_fn": None, "on_rollout": None, "extra_loss": self.terms if self.bc_weight > 0 else None}
+        return {"reward_fn": None, "fit_reward": None, "extra_loss": self.terms if self.bc_weight > 0 else None}

@@ -110,7 +110,8 @@ class ImitationConfig:
     online iteration undoes a pretrained pcp-10x10 team; ppo.lr 1e-4 after pretraining at 1e-3 keeps it
     (experiments/pretrain_probe.py, docs/results.md Fig. 6)."""
     demo_steps: int = 10_000
-    """Transitions of expert demonstrations generated when no --demos file is given (thesis: 10,000)."""
+    """Transitions of expert demonstrations generated when no --demos file is given (10,000: the reference code's
+    number; the thesis does not give the dataset's size)."""
     demo_seed: int | None = None
     """Seed of the generated demonstrations (default: the run's seed)."""
 

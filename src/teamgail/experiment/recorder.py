@@ -78,8 +78,6 @@ class RunRecorder:
         """Everything after an iteration whose ``train_iteration`` stats are ``stats``."""
         cfg, run_dir, learner, imitation = self.cfg, self.run_dir, self.learner, self.imitation
         metric = cfg.best_metric
-        if imitation is not None:
-            stats.update(imitation.pop_stats())
         it = learner.iteration
         problem = self.health.check(stats, self.modules)
         if problem is not None:  # before eval and checkpoint: the file on disk stays the last healthy state
