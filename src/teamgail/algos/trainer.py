@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import json
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import TypedDict
+from typing import Any, TypedDict
 
 import numpy as np
 import torch
@@ -57,6 +58,43 @@ class Learner:
     """``torch.compile`` the minibatch step (how the run executes, not what it computes; not checkpointed)."""
     _alone: dict[int, Population] = field(default_factory=dict, repr=False)
     """The population of this learner alone, per extra-loss object (by id), built on first use (not state)."""
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything training mutates, as tensors and plain containers (numpy arrays as tensors, the env's
+        generator as JSON): the learner part of a checkpoint."""
+        return {
+            "iteration": self.iteration,
+            "env_steps": self.env_steps,
+            "policy": self.policy.state_dict(),
+            "critic": self.critic.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "normalizer": self.normalizer.state_dict(),
+            "generator": self.generator.get_state(),
+            "env_state": {k: torch.from_numpy(np.array(v)) for k, v in self.env.state.items()},
+            "env_rng": json.dumps(self.env.rng.bit_generator.state),
+            "carry_obs": {k: torch.from_numpy(np.array(v)) for k, v in self.carry.obs.items()},
+            "carry_h": self.carry.h.clone(),
+            "carry_starts": self.carry.starts.clone(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore a ``state_dict`` into a learner built from the same config (an untrusted one is checked by the
+        caller first: ``experiment.checkpoint.restore_learner``)."""
+        self.policy.load_state_dict(state["policy"])
+        self.critic.load_state_dict(state["critic"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.normalizer.load_state_dict(state["normalizer"])
+        self.generator.set_state(state["generator"])
+        # In place, so wrappers sharing this generator object stay in sync.
+        self.env.rng.bit_generator.state = json.loads(state["env_rng"])
+        if self.env.restorable:
+            self.env.set_state({k: v.numpy().copy() for k, v in state["env_state"].items()})
+            obs = {k: v.numpy().copy() for k, v in state["carry_obs"].items()}
+            self.carry = RolloutCarry(obs, state["carry_h"], state["carry_starts"])
+        else:  # a user's simulator: fresh episodes, seeded from the saved env generator (repeatable resumes)
+            self.carry = start_carry(self.env, self.policy, int(self.env.rng.integers(2**31)))
+        self.iteration = int(state["iteration"])
+        self.env_steps = int(state["env_steps"])
 
     def alone(self, hooks: Hooks) -> Population:
         """This learner as a population of one with ``hooks`` (built once per extra loss)."""

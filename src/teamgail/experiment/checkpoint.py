@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import copy
 import io
-import json
 import math
 import warnings
 import zipfile
@@ -20,7 +19,6 @@ import numpy as np
 import torch
 
 from teamgail.algos.imitation import Imitation
-from teamgail.algos.rollout import RolloutCarry, start_carry
 from teamgail.algos.trainer import Learner
 from teamgail.atomic import atomic_path
 from teamgail.errors import TeamGailError
@@ -34,49 +32,20 @@ class CheckpointError(TeamGailError):
 
 
 def learner_state(learner: Learner) -> dict[str, Any]:
-    """The learner's full mutable state as tensors and plain containers."""
-    env = learner.env
-    return {
-        "format": FORMAT,
-        "version": VERSION,
-        "iteration": learner.iteration,
-        "env_steps": learner.env_steps,
-        "policy": learner.policy.state_dict(),
-        "critic": learner.critic.state_dict(),
-        "optimizer": learner.optimizer.state_dict(),
-        "normalizer": learner.normalizer.state_dict(),
-        "generator": learner.generator.get_state(),
-        "env_state": {k: torch.from_numpy(np.array(v)) for k, v in env.state.items()},
-        "env_rng": json.dumps(env.rng.bit_generator.state),
-        "carry_obs": {k: torch.from_numpy(np.array(v)) for k, v in learner.carry.obs.items()},
-        "carry_h": learner.carry.h.clone(),
-        "carry_starts": learner.carry.starts.clone(),
-    }
+    """The learner's full mutable state (``Learner.state_dict``) in the checkpoint format."""
+    return {"format": FORMAT, "version": VERSION, **learner.state_dict()}
 
 
 def restore_learner(learner: Learner, state: dict[str, Any]) -> None:
-    """Load ``learner_state`` output into a freshly built learner of the same config."""
+    """Check ``learner_state`` output against a freshly built learner of the same config, then load it."""
     try:
         _same_layout(state["env_state"], learner.env.state, "env_state")
         _same_layout(state["carry_obs"], learner.carry.obs, "carry_obs")
         carry = {"carry_h": learner.carry.h, "carry_starts": learner.carry.starts}
         _same_layout({k: state[k] for k in carry}, carry, "carry")
-        learner.policy.load_state_dict(state["policy"])
-        learner.critic.load_state_dict(state["critic"])
-        _load_adam(learner.optimizer, state["optimizer"], "optimizer")
-        learner.normalizer.load_state_dict(state["normalizer"])
-        learner.generator.set_state(state["generator"])
-        # In place, so wrappers sharing this generator object stay in sync.
-        learner.env.rng.bit_generator.state = json.loads(state["env_rng"])
-        if learner.env.restorable:
-            learner.env.set_state({k: v.numpy().copy() for k, v in state["env_state"].items()})
-            learner.carry = RolloutCarry(
-                {k: v.numpy().copy() for k, v in state["carry_obs"].items()}, state["carry_h"], state["carry_starts"]
-            )
-        else:  # a user's simulator: fresh episodes, seeded from the saved env generator (repeatable resumes)
-            learner.carry = start_carry(learner.env, learner.policy, int(learner.env.rng.integers(2**31)))
-        learner.iteration = int(state["iteration"])
-        learner.env_steps = int(state["env_steps"])
+        optimizer = _fresh_groups(learner.optimizer, state["optimizer"], "optimizer")
+        learner.load_state_dict({**state, "optimizer": optimizer})
+        _check_adam_state(learner.optimizer, "optimizer")
     except (KeyError, RuntimeError, ValueError, TypeError, AttributeError, IndexError, OverflowError) as err:
         raise CheckpointError(f"checkpoint does not match this run's config ({_brief(err)}).") from None
 
@@ -182,12 +151,6 @@ def _fresh_groups(optimizer: torch.optim.Optimizer, saved: Any, where: str) -> d
     if not ok:
         raise CheckpointError(f"checkpoint {where} does not hold an optimiser over this run's parameters.")
     return {"state": saved["state"], "param_groups": groups}
-
-
-def _load_adam(optimizer: torch.optim.Optimizer, saved: Any, where: str) -> None:
-    """Load a saved Adam state into ``optimizer``, checked against its parameters."""
-    optimizer.load_state_dict(_fresh_groups(optimizer, saved, where))
-    _check_adam_state(optimizer, where)
 
 
 def _check_adam_state(optimizer: torch.optim.Optimizer, where: str) -> None:
