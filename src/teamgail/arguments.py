@@ -3,17 +3,12 @@
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import errno
 import os
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
 
 from teamgail.atomic import NAME_MAX
 from teamgail.errors import TeamGailError
-
-if TYPE_CHECKING:
-    from teamgail.experiment.config import TrainConfig
 
 SEED_LIMIT = 2**32
 PATH_MAX = 4096
@@ -57,29 +52,6 @@ def run_dir_path(run_dir: Path) -> None:
     """A run directory path that is not an existing file."""
     if run_dir.exists() and not run_dir.is_dir():
         raise TeamGailError(f"run directory {run_dir} is a file, not a directory.")
-
-
-def saved_config_only(cfg: TrainConfig, flag: str, allowed: tuple[str, ...] = ()) -> None:
-    """``train --resume/--config`` run a saved config: any run option given beside it would be lost, so refuse it.
-
-    ``allowed``: options that apply beside the saved config (``iterations`` with --resume raises the budget).
-    """
-    from teamgail.experiment.config import TrainConfig, to_dict
-
-    def flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-        out: dict[str, Any] = {}
-        for k, v in d.items():
-            out.update(flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
-        return out
-
-    given, default = flat(to_dict(dataclasses.replace(cfg, compile=False))), flat(to_dict(TrainConfig()))
-    changed = [k for k, v in given.items() if v != default[k] and k not in allowed]
-    if changed:
-        option = "--" + changed[0].replace("_", "-")
-        also = "".join(f", --{a}" for a in allowed)
-        raise TeamGailError(
-            f"{flag} runs the saved config, so {option} would be ignored; drop it (--compile{also} apply)."
-        )
 
 
 def user_error_line(err: BaseException) -> str | None:

@@ -16,7 +16,7 @@ from typing import Annotated, Literal
 import tyro
 
 from teamgail.arguments import check_seed as _check_seed
-from teamgail.arguments import one_line_parse_errors, saved_config_only, user_error_line
+from teamgail.arguments import one_line_parse_errors, user_error_line
 from teamgail.arguments import positive as _positive
 from teamgail.arguments import run_dir_path as _run_dir
 from teamgail.arguments import writable as _writable
@@ -218,6 +218,7 @@ def train(
         progress: Show a progress bar.
     """
     from teamgail.experiment import population, run
+    from teamgail.experiment.preflight import saved_config_only
 
     summaries = population.from_command_line(cfg, seeds, out, resume, config, progress)
     if summaries is not None:

@@ -10,11 +10,14 @@ import pytest
 SRC = Path(__file__).resolve().parents[2] / "src" / "teamgail"
 MODULES = sorted(SRC.rglob("*.py"))
 
-# Package layers from bottom to top (DESIGN.md "Imports point down only"); a module may import
-# its own layer or a lower one. Top-level modules not listed are shared leaves.
+# Layers from bottom to top (DESIGN.md "Imports point down only"): every package and top-level module of
+# teamgail is placed (a test checks it), and a module may import its own layer or a lower one.
 LAYERS = {
+    "__init__": 0,
     "errors": 0,
     "spaces": 0,
+    "atomic": 0,
+    "progress": 0,
     "envs": 1,
     "nn": 1,
     "experts": 2,
@@ -25,8 +28,12 @@ LAYERS = {
     "analysis": 5,  # DESIGN: experiment ← cli, analysis (analysis reads run files and shared-data paths)
     "showcase": 5,  # the quickstart runs experiments and draws their curves
     "play": 5,  # `teamgail play` serves teams built from experts and trained runs
-    "cli": 5,
+    "arguments": 5,  # the command line's parsing of train configs
+    "cli": 6,
+    "__main__": 6,
 }
+SEPARATE = {("nn", "envs"), ("envs", "nn")}
+"""Pairs on one layer that never import each other: the networks see spaces, never a simulator (and back)."""
 
 
 def _layer(module: str) -> int | None:
@@ -61,18 +68,23 @@ def test_module_has_docstring_and_is_small(path: Path) -> None:
 
 @pytest.mark.parametrize("path", MODULES, ids=lambda p: str(p.relative_to(SRC)))
 def test_imports_point_down(path: Path) -> None:
-    """`nn` never imports `envs`; no layer imports a layer above it."""
+    """No layer imports a layer above it; `nn` and `envs` never import each other."""
     name = _module_name(path)
     own = _layer(name)
-    if own is None:
-        return
+    assert own is not None, f"{name} is in no layer"
     for imported in _imports(path):
         other = _layer(imported)
         if other is None:
             continue
         assert other <= own, f"{name} (layer {own}) imports {imported} (layer {other})"
-        if name.startswith("teamgail.nn"):
-            assert not imported.startswith("teamgail.envs"), f"{name} imports {imported}"
+        pair = (name.split(".")[1], imported.split(".")[1])
+        assert pair not in SEPARATE, f"{name} imports {imported}, but {pair[0]} and {pair[1]} stay apart"
+
+
+def test_every_module_has_a_layer() -> None:
+    """A new package or top-level module is placed in LAYERS, so the import rule covers it."""
+    unplaced = sorted(_module_name(p) for p in MODULES if _layer(_module_name(p)) is None)
+    assert not unplaced, f"modules in no layer of LAYERS: {unplaced}"
 
 
 def test_no_pickle_anywhere() -> None:

@@ -24,14 +24,13 @@ from pathlib import Path
 from typing import Any
 
 from teamgail.algos.trainer import Member, Population, train_iteration
-from teamgail.arguments import saved_config_only
 from teamgail.atomic import write_text
 from teamgail.errors import TeamGailError
 from teamgail.experiment.checkpoint import load_checkpoint, restored_best
 from teamgail.experiment.config import TrainConfig, load_config, resolve, to_dict
 from teamgail.experiment.health import NumericalError
 from teamgail.experiment.lock import run_lock
-from teamgail.experiment.preflight import check_fresh_run
+from teamgail.experiment.preflight import check_fresh_run, saved_config_only
 from teamgail.experiment.recorder import RunRecorder
 from teamgail.experiment.run import make_run_dir, setup_run
 from teamgail.progress import progress_bar

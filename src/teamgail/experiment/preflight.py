@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 from teamgail.algos.compile import check_compiler
 from teamgail.data.merge import absolute_demos, load_demo_files
 from teamgail.errors import TeamGailError
 from teamgail.experiment.build import build_env, demo_spec
-from teamgail.experiment.config import TrainConfig
+from teamgail.experiment.config import TrainConfig, to_dict
 from teamgail.experiment.device import check_device
 
 
@@ -38,3 +39,25 @@ def check_fresh_run(cfg: TrainConfig) -> TrainConfig:
                 f"`teamgail demos {cfg.env} --expert package.module:name --out FILE.h5` and pass --demos FILE.h5."
             )
     return cfg
+
+
+def saved_config_only(cfg: TrainConfig, flag: str, allowed: tuple[str, ...] = ()) -> None:
+    """``train --resume/--config`` run a saved config: any run option given beside it would be lost, so refuse it.
+
+    ``allowed``: options that apply beside the saved config (``iterations`` with --resume raises the budget).
+    """
+
+    def flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for k, v in d.items():
+            out.update(flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
+        return out
+
+    given, default = flat(to_dict(dataclasses.replace(cfg, compile=False))), flat(to_dict(TrainConfig()))
+    changed = [k for k, v in given.items() if v != default[k] and k not in allowed]
+    if changed:
+        option = "--" + changed[0].replace("_", "-")
+        also = "".join(f", --{a}" for a in allowed)
+        raise TeamGailError(
+            f"{flag} runs the saved config, so {option} would be ignored; drop it (--compile{also} apply)."
+        )
