@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from teamgail.algos import Minibatch, PPOConfig, make_learner, summarize, train_iteration, train_rl
+from teamgail.algos import Minibatch, PPOConfig, make_learner, train_iteration
 from teamgail.algos.rollout import RolloutBuffer
 from teamgail.envs.debug import make_relay
 from teamgail.nn import CentralCritic, TeamPolicy
@@ -75,8 +75,14 @@ def test_reward_function_replaces_the_env_reward() -> None:
     assert norm.count == 256 * 2 and norm.mean == 0.0 and norm.m2 == 0.0  # it saw only the zero rewards
 
 
+def _train(models: tuple, iterations: int, seed: int) -> list[dict[str, float]]:
+    """Each iteration's stats of a fresh env-reward run of ``models`` (env, policy, critic)."""
+    learner = make_learner(*models, CFG, seed)
+    return [train_iteration(learner) for _ in range(iterations)]
+
+
 def test_training_is_deterministic_for_a_seed() -> None:
-    runs = [train_rl(*_models("attention", 2), CFG, 2, seed=2) for _ in range(2)]
+    runs = [_train(_models("attention", 2), 2, seed=2) for _ in range(2)]
     for a, b in zip(*runs):
         assert {k: v for k, v in a.items() if not k.startswith("time")} == {
             k: v for k, v in b.items() if not k.startswith("time")
@@ -85,7 +91,7 @@ def test_training_is_deterministic_for_a_seed() -> None:
 
 def test_relay_is_solved_with_communication_and_not_without() -> None:
     # Chance is exactly 0.5 without a channel (the listener's input does not depend on the symbol).
-    with_comm = summarize(train_rl(*_models("concat", 3), CFG, 12, seed=3), last=2)
-    without = summarize(train_rl(*_models("none", 3), CFG, 12, seed=3), last=3)
-    assert with_comm["env_reward"] > 0.9
-    assert abs(without["env_reward"] - 0.5) < 0.1
+    with_comm = [h["env_reward"] for h in _train(_models("concat", 3), 12, seed=3)[-2:]]
+    without = [h["env_reward"] for h in _train(_models("none", 3), 12, seed=3)[-3:]]
+    assert sum(with_comm) / 2 > 0.9
+    assert abs(sum(without) / 3 - 0.5) < 0.1

@@ -7,6 +7,7 @@ import torch
 import torch.nn.functional as F
 from disc_helpers import TRAINED_KINDS, random_actions, random_obs
 
+from teamgail.data.samplers import TransitionSampler
 from teamgail.discriminators import (
     DiscriminatorTrainer,
     Transitions,
@@ -53,9 +54,9 @@ def test_loss_and_gradient_finite_when_saturated(scale: float) -> None:
 def test_loss_decreases_on_separable_data(kind: str, hetero: TeamSpec) -> None:
     gen = torch.Generator().manual_seed(1)
     disc = make_discriminator(kind, hetero, hidden=32, generator=gen)
-    trainer = DiscriminatorTrainer(disc, lr=3e-3, generator=gen)
-    policy = trainer.sampler(*_pool(hetero, 512, -0.5, gen))
-    expert = trainer.sampler(*_pool(hetero, 512, 0.5, gen))
+    trainer = DiscriminatorTrainer(disc, lr=3e-3)
+    policy = TransitionSampler(*_pool(hetero, 512, -0.5, gen), gen)
+    expert = TransitionSampler(*_pool(hetero, 512, 0.5, gen), gen)
     first = trainer.train(policy, expert, n_steps=2, batch=64)
     trainer.train(policy, expert, n_steps=40, batch=64)
     last = trainer.train(policy, expert, n_steps=4, batch=64)
@@ -68,7 +69,7 @@ def test_loss_decreases_on_separable_data(kind: str, hetero: TeamSpec) -> None:
 def test_step_stats_from_known_logits(hetero: TeamSpec) -> None:
     gen = torch.Generator().manual_seed(2)
     disc = make_discriminator("central", hetero, hidden=8, generator=gen)
-    trainer = DiscriminatorTrainer(disc, lr=1e-3, generator=gen)
+    trainer = DiscriminatorTrainer(disc, lr=1e-3)
     batch = Transitions(random_obs(hetero, (16,), gen), random_actions(hetero, (16,), gen))
     with torch.no_grad():
         logit = disc(*batch)
@@ -82,7 +83,7 @@ def test_one_step_changes_only_the_discriminator(hetero: TeamSpec) -> None:
     gen = torch.Generator().manual_seed(3)
     disc = make_discriminator("mixed", hetero, hidden=8, generator=gen)
     before = [p.detach().clone() for p in disc.parameters()]
-    trainer = DiscriminatorTrainer(disc, lr=1e-2, generator=gen)
+    trainer = DiscriminatorTrainer(disc, lr=1e-2)
     trainer.step(_pool(hetero, 32, -0.5, gen), _pool(hetero, 32, 0.5, gen))
     assert all(not torch.equal(b, p) for b, p in zip(before, disc.parameters()))
 
@@ -97,8 +98,8 @@ def test_control_kind_never_trains_and_needs_no_demos(hetero: TeamSpec) -> None:
     disc = make_discriminator("control", hetero, hidden=8, generator=gen)
     assert not disc.trainable
     before = [p.detach().clone() for p in disc.parameters()]
-    trainer = DiscriminatorTrainer(disc, lr=1e-3, generator=gen)
-    stats = trainer.train(trainer.sampler(*_pool(hetero, 64, 0.0, gen)), None, n_steps=5)
+    trainer = DiscriminatorTrainer(disc, lr=1e-3)
+    stats = trainer.train(TransitionSampler(*_pool(hetero, 64, 0.0, gen), gen), None, n_steps=5)
     assert stats["disc_steps"] == 0 and "disc_logit_policy" in stats
     assert all(torch.equal(b, p) for b, p in zip(before, disc.parameters()))
     with pytest.raises(TeamGailError):
@@ -110,9 +111,9 @@ def test_trained_kind_requires_demos_and_positive_lr(hetero: TeamSpec) -> None:
     disc = make_discriminator("local", hetero, hidden=8, generator=gen)
     with pytest.raises(TeamGailError):
         DiscriminatorTrainer(disc, lr=0.0)
-    trainer = DiscriminatorTrainer(disc, lr=1e-3, generator=gen)
+    trainer = DiscriminatorTrainer(disc, lr=1e-3)
     with pytest.raises(TeamGailError):
-        trainer.train(trainer.sampler(*_pool(hetero, 8, 0.0, gen)), None, n_steps=1)
+        trainer.train(TransitionSampler(*_pool(hetero, 8, 0.0, gen), gen), None, n_steps=1)
 
 
 def test_bce_is_binary_cross_entropy_on_probabilities() -> None:

@@ -18,7 +18,7 @@ from teamgail.data.collect import collect_demonstrations
 from teamgail.data.dataset import save_demonstrations
 from teamgail.errors import TeamGailError
 from teamgail.experiment import run as run_mod
-from teamgail.experiment.build import build_learner
+from teamgail.experiment.build import build_env, build_policy
 from teamgail.experiment.config import ImitationConfig, TrainConfig, from_dict, resolve, to_dict
 
 torch.set_num_threads(1)
@@ -141,7 +141,8 @@ def test_absorbing_run_resumes_exactly_and_old_configs_load_without_the_switch(
 
 
 def test_pretrain_changes_the_policy_before_iteration_one(tmp_path: Path) -> None:
-    fresh = build_learner(resolve(OURS)).policy.state_dict()
+    cfg = resolve(OURS)  # the policy a run starts from: seeded from cfg.seed alone
+    fresh = build_policy(cfg, build_env(cfg, 1, cfg.seed), torch.Generator().manual_seed(cfg.seed)).state_dict()
     cfgs = {
         m: resolve(dataclasses.replace(OURS, imitation=ImitationConfig(demo_steps=400, bc=m)))
         for m in ("none", "pretrain")

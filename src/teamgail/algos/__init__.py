@@ -4,7 +4,7 @@ from teamgail.algos.normalize import ReturnNormalizer
 from teamgail.algos.ppo import ExtraLoss, Minibatch, PPOConfig, compute_advantages, ppo_loss, ppo_update
 from teamgail.algos.returns import gae, next_values
 from teamgail.algos.rollout import RolloutBuffer, RolloutCarry, collect_rollout, start_carry
-from teamgail.algos.trainer import Learner, make_learner, summarize, train_iteration, train_rl
+from teamgail.algos.trainer import Learner, make_learner, train_iteration
 
 __all__ = [
     "ExtraLoss",
@@ -22,7 +22,5 @@ __all__ = [
     "ppo_loss",
     "ppo_update",
     "start_carry",
-    "summarize",
     "train_iteration",
-    "train_rl",
 ]

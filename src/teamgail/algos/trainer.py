@@ -242,26 +242,3 @@ def train_iteration(
     episodes finished in this rollout); a population of one, so it computes what a population member does."""
     hooks: Hooks = {"reward_fn": reward_fn, "extra_loss": extra_loss, "fit_reward": fit_reward}
     return learner.alone(hooks).iteration()[0]
-
-
-def train_rl(
-    env: BatchedEnv,
-    policy: TeamPolicy,
-    critic: CentralCritic,
-    cfg: PPOConfig,
-    iterations: int,
-    seed: int,
-    reward_fn: RewardFn | None = None,
-    extra_loss: ExtraLoss | None = None,
-) -> list[dict[str, float]]:
-    """Train for ``iterations`` iterations (env reward unless ``reward_fn``); the stats of each iteration."""
-    learner = make_learner(env, policy, critic, cfg, seed)
-    return [train_iteration(learner, reward_fn, extra_loss) for _ in range(iterations)]
-
-
-def summarize(history: Sequence[dict[str, float]], last: int = 10) -> dict[str, float]:
-    """Mean of each stat over the last ``last`` iterations (NaNs ignored)."""
-    tail = np.array([[h[k] for k in history[-1]] for h in history[-last:]], dtype=np.float64)  # [last, K]
-    valid = ~np.isnan(tail)
-    means = np.where(valid, tail, 0.0).sum(0) / np.maximum(valid.sum(0), 1)
-    return {k: float(m) if v else float("nan") for k, m, v in zip(history[-1], means, np.any(valid, axis=0))}

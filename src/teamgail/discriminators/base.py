@@ -19,7 +19,6 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from teamgail.data.samplers import TransitionSampler
 from teamgail.errors import TeamGailError
 from teamgail.spaces import TeamSpec
 
@@ -92,18 +91,13 @@ class DiscriminatorTrainer:
     which measures what the per-step cost of ``log D`` (the termination bias) achieves alone.
     """
 
-    def __init__(self, disc: Discriminator, lr: float, generator: torch.Generator | None = None) -> None:
-        """``lr``: Adam learning rate (thesis 1e-5, central 1e-3); ``generator`` feeds ``sampler``."""
+    def __init__(self, disc: Discriminator, lr: float) -> None:
+        """``lr``: Adam learning rate (thesis 1e-5, central 1e-3)."""
         if lr <= 0:
             raise TeamGailError(f"the discriminator learning rate must be positive, got {lr}.")
         self.disc = disc
-        self.generator = generator if generator is not None else torch.Generator().manual_seed(0)
         params = [p for p in disc.parameters() if p.requires_grad]
         self.optimizer = torch.optim.Adam(params, lr=lr) if disc.trainable and params else None
-
-    def sampler(self, obs: dict[str, Tensor], actions: Tensor) -> Sampler:
-        """A ``TransitionSampler`` (data.samplers) over the given pool, driven by this trainer's generator."""
-        return TransitionSampler(obs, actions, self.generator)
 
     def step(
         self, policy_batch: tuple[dict[str, Tensor], Tensor], expert_batch: tuple[dict[str, Tensor], Tensor]

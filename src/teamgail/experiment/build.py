@@ -81,11 +81,6 @@ def build_reverse(cfg: TrainConfig, spec: TeamSpec) -> nn.Module | None:
     return make_reverse(cfg.model.comm, spec, message_dim, hidden, gen)
 
 
-def build_learner(cfg: TrainConfig) -> Learner:
-    """Env, policy, critic (+ reverse model) and optimiser of a resolved config, all seeded from ``cfg.seed``."""
-    return _learner_and_reverse(cfg)[0]
-
-
 def build_run(cfg: TrainConfig, demos: Demonstrations | None = None) -> tuple[Learner, Imitation | None]:
     """The learner and, for the imitation methods and rl with BC, the Imitation supplying its hooks.
 
@@ -127,7 +122,7 @@ def build_imitation(
         kind, lr = ("control" if cfg.method == "control" else im.discriminator), im.disc_lr
     disc = make_discriminator(kind, spec, im.disc_hidden, stream_generator(cfg.seed, "disc_init"))
     data_gen = stream_generator(cfg.seed, "disc_data")
-    trainer = DiscriminatorTrainer(disc, lr, data_gen)
+    trainer = DiscriminatorTrainer(disc, lr)
     gail = cfg.uses_demos and cfg.method != "rl"
     expert = demo_sampler(demos, spec, stream_generator(cfg.seed, "expert")) if gail and demos is not None else None
     bc = None

@@ -10,7 +10,7 @@ import torch
 from teamgail.envs.base import BatchedEnv, Obs
 from teamgail.experts.base import TeamController
 from teamgail.experts.evaluate import EpisodeStats, episode_quota, run_episodes
-from teamgail.nn.policy import StepOut, TeamPolicy
+from teamgail.nn.policy import StepOut, TeamPolicy, sample_actions
 
 
 class PolicyController(TeamController):
@@ -38,8 +38,7 @@ class PolicyController(TeamController):
         self.h, self.starts, self.last = out.h, torch.zeros_like(self.starts), out
         if self.greedy:
             return out.logits.argmax(-1).numpy()
-        probs = torch.softmax(out.logits, dim=-1).reshape(-1, out.logits.shape[-1])
-        return torch.multinomial(probs, 1, generator=self.generator).reshape(out.logits.shape[:-1]).numpy()
+        return sample_actions(out.logits, self.generator).numpy()  # the rollout's sampler
 
 
 StepRecorder = Callable[[Obs, np.ndarray, StepOut, np.ndarray, np.ndarray], None]
