@@ -88,7 +88,7 @@ def test_comm_channel_defaults_to_the_methods(method: str, channel: str) -> None
         (TrainConfig(method="ours", imitation=ImitationConfig(disc_lr=0.0)), "disc_lr"),
         (TrainConfig(method="ours", imitation=ImitationConfig(bc_weight=-1.0)), "bc_weight"),
         (TrainConfig(method="ours", comm_channel="discrete"), "only available with method 'rl'"),
-        (TrainConfig(method="comm-lfd", comm_channel="differentiable"), "only through the discrete comm action"),
+        (TrainConfig(method="comm-lfd", comm_channel="differentiable"), "only through the discrete channel"),
         (TrainConfig(method="rl", imitation=ImitationConfig(absorbing=True)), "method 'rl' uses the env's reward"),
         (
             TrainConfig(method="ours", ppo=PPOConfig(gamma=1.0), imitation=ImitationConfig(absorbing=True)),

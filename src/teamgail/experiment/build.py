@@ -19,6 +19,7 @@ from teamgail.envs.registry import make_env
 from teamgail.errors import TeamGailError
 from teamgail.experiment.config import TrainConfig
 from teamgail.experiment.device import check_device
+from teamgail.experiment.methods import method_spec
 from teamgail.nn.critic import CentralCritic
 from teamgail.nn.policy import TeamPolicy
 from teamgail.nn.reverse import make_reverse
@@ -73,7 +74,7 @@ def stream_generator(seed: int, stream: str) -> torch.Generator:
 
 def build_reverse(cfg: TrainConfig, spec: TeamSpec) -> nn.Module | None:
     """The reconstruction model when λ1 > 0 (imitation methods only), else None."""
-    if cfg.method == "rl" or not cfg.imitation.reconstruction:
+    if method_spec(cfg.method).reward == "env" or not cfg.imitation.reconstruction:
         return None
     assert cfg.model.hidden is not None and cfg.model.comm is not None, "resolve() the config first"
     message_dim = cfg.model.message_dim or cfg.model.hidden
@@ -87,7 +88,7 @@ def build_run(cfg: TrainConfig, demos: Demonstrations | None = None) -> tuple[Le
     ``demos`` are in ``demo_spec(cfg)`` (validated already); the discrete channel gets them augmented.
     """
     learner, reverse = _learner_and_reverse(cfg)
-    if cfg.method == "rl" and not cfg.uses_demos:
+    if method_spec(cfg.method).reward == "env" and not cfg.uses_demos:
         return learner, None
     return learner, build_imitation(cfg, learner, reverse, run_demos(cfg, demos))
 
@@ -110,20 +111,20 @@ def build_imitation(
     cfg: TrainConfig, learner: Learner, reverse: nn.Module | None, demos: Demonstrations | None
 ) -> Imitation:
     """Discriminator + trainer, reward transform, samplers over ``demos`` and the loss weights of a resolved config."""
-    im, spec = cfg.imitation, learner.env.spec
+    im, spec, method = cfg.imitation, learner.env.spec, method_spec(cfg.method)
     assert im.bc_segments is not None, "resolve() the config first"
     if cfg.uses_demos and demos is None:
         raise TeamGailError(f"method {cfg.method!r} needs demonstrations.")
-    if cfg.method == "rl":
+    if method.reward == "env":
         # rl + BC keeps an untrained discriminator (lr unused) only so its Imitation and checkpoint look uniform.
         kind, lr = "control", 1.0
     else:
         assert im.discriminator is not None and im.disc_lr is not None, "resolve() the config first"
-        kind, lr = ("control" if cfg.method == "control" else im.discriminator), im.disc_lr
+        kind, lr = (im.discriminator if method.trains_discriminator else "control"), im.disc_lr
     disc = make_discriminator(kind, spec, im.disc_hidden, stream_generator(cfg.seed, "disc_init"))
     data_gen = stream_generator(cfg.seed, "disc_data")
     trainer = DiscriminatorTrainer(disc, lr)
-    gail = cfg.uses_demos and cfg.method != "rl"
+    gail = cfg.uses_demos and method.reward == "discriminator"
     expert = demo_sampler(demos, spec, stream_generator(cfg.seed, "expert")) if gail and demos is not None else None
     bc = None
     if cfg.uses_demos and im.bc != "none":
@@ -134,7 +135,7 @@ def build_imitation(
     if im.absorbing:  # validate() keeps it off for rl
         absorbing = AbsorbingState(spec.n_agents, lr, cfg.ppo.gamma, trainable=trainer.optimizer is not None)
         share = absorbing_share(demos.terminated) if demos is not None and gail else 0.0
-    return (EnvRewardBC if cfg.method == "rl" else Imitation)(
+    return (EnvRewardBC if method.reward == "env" else Imitation)(
         learner.policy,
         trainer,
         expert,

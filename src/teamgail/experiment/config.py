@@ -20,6 +20,7 @@ from teamgail.errors import TeamGailError
 from teamgail.experiment.config_json import from_dict as from_dict
 from teamgail.experiment.config_json import to_dict as to_dict
 from teamgail.experiment.device import check_device
+from teamgail.experiment.methods import method_spec, methods_with_channel
 
 Method = Literal["rl", "ours", "nocomm-lfd", "comm-lfd", "control"]
 CommMode = Literal["none", "concat", "attention"]
@@ -178,9 +179,8 @@ class TrainConfig:
     @property
     def uses_demos(self) -> bool:
         """The run learns from demonstrations (every imitation method but the control; rl with BC)."""
-        if self.method == "rl":
-            return self.imitation.bc not in (None, "none")
-        return self.method in ("ours", "nocomm-lfd", "comm-lfd")
+        spec = method_spec(self.method)
+        return spec.needs_demos or (spec.reward == "env" and self.imitation.bc not in (None, "none"))
 
     @property
     def online_bc_weight(self) -> float:
@@ -199,15 +199,13 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
     ):
         if value is not None and value < 1:  # checked here: the preset fill-in below (`x or preset`) would hide a 0
             raise TeamGailError(f"{where} must be a positive integer, got {value}.")
-    p = PRESETS[cfg.difficulty]
+    p, spec = PRESETS[cfg.difficulty], method_spec(cfg.method)
     if cfg.comm_channel is None:  # the baselines talk through the env's comm action (thesis §5.2, DESIGN)
-        cfg = dataclasses.replace(
-            cfg, comm_channel="discrete" if cfg.method in ("rl", "comm-lfd") else "differentiable"
-        )
+        cfg = dataclasses.replace(cfg, comm_channel=spec.channels[0])
     model = dataclasses.replace(
         cfg.model,
         hidden=cfg.model.hidden or p.hidden,
-        comm=cfg.model.comm or ("none" if cfg.method in ("nocomm-lfd", "comm-lfd") else p.comm),
+        comm=cfg.model.comm or ("none" if spec.comm_network == "none" else p.comm),
         critic_hidden=cfg.model.critic_hidden or cfg.model.hidden or p.hidden,
     )
     b = cfg.ppo.segments_per_minibatch or p.segments_per_minibatch  # None: the preset's (an explicit 8 stays 8)
@@ -228,8 +226,8 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
 
 def _resolve_imitation(cfg: TrainConfig, p: PresetValues, segments: int) -> ImitationConfig:
     """Method defaults, then presets, for every None field of the imitation config (rl: only its BC fields)."""
-    im = cfg.imitation
-    if cfg.method == "rl":
+    im, spec = cfg.imitation, method_spec(cfg.method)
+    if spec.reward == "env":
         # rl has no discriminator; only an explicit BC mode (fig. 3 adds online BC to every method) is resolved.
         if im.bc in (None, "none"):
             return im
@@ -239,15 +237,15 @@ def _resolve_imitation(cfg: TrainConfig, p: PresetValues, segments: int) -> Imit
             bc_segments=im.bc_segments or segments,
             demo_seed=im.demo_seed if im.demo_seed is not None else cfg.seed,
         )
-    kind = im.discriminator or ("local" if cfg.method in ("nocomm-lfd", "comm-lfd") else "mixed")
+    kind = im.discriminator or spec.discriminator
     return dataclasses.replace(
         im,
         discriminator=kind,
         disc_lr=im.disc_lr if im.disc_lr is not None else (1e-3 if kind == "central" else 1e-5),
         reconstruction=im.reconstruction
         if im.reconstruction is not None
-        else (0.0 if cfg.method in ("nocomm-lfd", "comm-lfd") else p.reconstruction),
-        bc=im.bc or ("none" if cfg.method == "control" else p.bc),
+        else (p.reconstruction if spec.reconstruction else 0.0),
+        bc=im.bc or (p.bc if spec.preset_bc else "none"),
         bc_weight=im.bc_weight if im.bc_weight is not None else p.bc_weight,
         bc_segments=im.bc_segments or segments,
         demo_seed=im.demo_seed if im.demo_seed is not None else cfg.seed,
@@ -274,20 +272,24 @@ def validate(cfg: TrainConfig) -> None:
     check_device(cfg.device)  # at resolve(): before a run directory is written
     if not 0 <= cfg.seed < 2**32:  # numpy refuses negative seeds, torch those of 2**64 and more
         raise TeamGailError(f"seed must be an integer in [0, 2**32), got {cfg.seed}.")
-    if cfg.comm_channel == "discrete" and cfg.method not in ("rl", "comm-lfd"):
-        raise TeamGailError("comm_channel 'discrete' is only available with method 'rl' (comm-lfd always uses it).")
-    if cfg.method == "comm-lfd" and cfg.comm_channel != "discrete":
-        raise TeamGailError("method 'comm-lfd' talks only through the discrete comm action; drop comm_channel.")
-    if cfg.method == "rl" and cfg.imitation.absorbing:
+    spec = method_spec(cfg.method)
+    if cfg.comm_channel is not None and cfg.comm_channel not in spec.channels:
+        if cfg.comm_channel == "differentiable":  # the method has only the env's comm action
+            raise TeamGailError(
+                f"method {cfg.method!r} talks only through the {spec.channels[0]} channel; drop comm_channel."
+            )
+        names = " or ".join(repr(m) for m in methods_with_channel(cfg.comm_channel))
+        raise TeamGailError(f"comm_channel {cfg.comm_channel!r} is only available with method {names}.")
+    if spec.reward == "env" and cfg.imitation.absorbing:
         raise TeamGailError("imitation.absorbing shapes a discriminator's reward; method 'rl' uses the env's reward.")
     if cfg.imitation.absorbing and not cfg.ppo.gamma < 1:
         raise TeamGailError(f"imitation.absorbing needs ppo.gamma < 1 (s_a loops for ever), got {cfg.ppo.gamma}.")
-    if cfg.method == "rl" and cfg.demos is not None and not cfg.uses_demos:
+    if spec.reward == "env" and cfg.demos is not None and not cfg.uses_demos:
         raise TeamGailError(
             "method 'rl' learns from the env's reward and would ignore --demos; add --imitation.bc online "
             "(or pretrain) to clone them as well, or drop --demos."
         )
-    if cfg.method != "rl" or cfg.uses_demos:
+    if spec.reward != "env" or cfg.uses_demos:
         _validate_imitation(cfg)
     steps = cfg.ppo.rollout_steps // cfg.num_envs
     if steps < cfg.ppo.segment_length or steps % cfg.ppo.segment_length:
@@ -299,7 +301,7 @@ def validate(cfg: TrainConfig) -> None:
 
 def _validate_imitation(cfg: TrainConfig) -> None:
     """The imitation fields and their combinations with the method and the comm mode."""
-    im, comm = cfg.imitation, cfg.model.comm
+    im, comm, spec = cfg.imitation, cfg.model.comm, method_spec(cfg.method)
     for name in ("disc_lr", "pretrain_lr", "reconstruction", "bc_weight"):
         value = getattr(im, name)
         if value is not None and (not math.isfinite(value) or value < 0 or (name.endswith("_lr") and value == 0)):
@@ -310,21 +312,21 @@ def _validate_imitation(cfg: TrainConfig) -> None:
             raise TeamGailError(f"imitation.{name} must be a positive integer, got {value}.")
     if im.demo_seed is not None and im.demo_seed < 0:
         raise TeamGailError(f"imitation.demo_seed must be ≥ 0, got {im.demo_seed}.")
-    if cfg.method == "ours" and comm == "none":
+    if spec.comm_network == "required" and comm == "none":
         raise TeamGailError("method 'ours' learns a differentiable channel; use method 'nocomm-lfd' for comm 'none'.")
-    if cfg.method in ("nocomm-lfd", "comm-lfd") and comm not in (None, "none"):
+    if spec.comm_network == "none" and comm not in (None, "none"):
         raise TeamGailError(
             f"method {cfg.method!r} has no communication network; drop model.comm {comm!r} or use 'ours'."
         )
     if (im.reconstruction or 0.0) > 0 and comm == "none":
         raise TeamGailError("reconstruction (imitation.reconstruction > 0) needs a comm channel; set it to 0.")
-    if cfg.method == "control":
-        if im.discriminator not in (None, "mixed"):
-            raise TeamGailError(
-                "the control method uses an untrained mixed discriminator; drop imitation.discriminator."
-            )
-        if cfg.demos is not None or im.bc not in (None, "none"):
-            raise TeamGailError("the control method uses no demonstrations; drop --demos and imitation.bc.")
+    if spec.fixed_discriminator and im.discriminator not in (None, spec.discriminator):
+        raise TeamGailError(
+            f"method {cfg.method!r} uses an untrained {spec.discriminator} discriminator; drop imitation.discriminator."
+        )
+    given = cfg.demos is not None or im.bc not in (None, "none")
+    if spec.reward == "discriminator" and not spec.needs_demos and given:
+        raise TeamGailError(f"method {cfg.method!r} uses no demonstrations; drop --demos and imitation.bc.")
 
 
 def load_config(path: Path) -> TrainConfig:
