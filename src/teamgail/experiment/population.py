@@ -32,6 +32,7 @@ from teamgail.experiment.config import TrainConfig, load_config, resolve, to_dic
 from teamgail.experiment.health import NumericalError
 from teamgail.experiment.lock import run_lock
 from teamgail.experiment.preflight import check_fresh_run
+from teamgail.experiment.provenance import write_provenance
 from teamgail.experiment.recorder import RunRecorder
 from teamgail.experiment.run import make_run_dir, setup_run
 from teamgail.progress import progress_bar
@@ -134,6 +135,7 @@ def train_population(
             make_run_dir(d)
             locks.enter_context(run_lock(d))
             write_text(d / "config.json", json.dumps(to_dict(cfg), indent=2) + "\n")
+            write_provenance(d, cfg.device, cfg.compile)
         built = [setup_run(cfg, d) for cfg, d in zip(cfgs, dirs)]
         recorders = [RunRecorder(cfg, d, lrn, im, None) for cfg, d, (lrn, im) in zip(cfgs, dirs, built)]
         return _loop(recorders, progress)

@@ -3,6 +3,7 @@
 Run directory::
 
     config.json        the resolved config (re-runnable as is: `teamgail train --config config.json`)
+    provenance.json    the code, library versions and machine that created the run (provenance.py)
     metrics.csv        one row per iteration; eval_* columns filled at evaluation iterations
     tb/                TensorBoard events
     checkpoint.pt      the latest checkpoint (atomic; loaded with weights_only=True)
@@ -39,6 +40,7 @@ from teamgail.experiment.checkpoint import load_checkpoint, restore_run, restore
 from teamgail.experiment.config import TrainConfig, load_config, resolve, to_dict
 from teamgail.experiment.lock import run_lock
 from teamgail.experiment.preflight import check_fresh_run
+from teamgail.experiment.provenance import write_provenance
 from teamgail.experiment.recorder import TIMING_PREFIX, MetricsFile, RunRecorder, evaluate, summarize_run
 
 # MetricsFile, TIMING_PREFIX, evaluate and summarize_run live in recorder.py; run.py re-exports them.
@@ -86,6 +88,7 @@ def train(
             raise TeamGailError(f"run directory {run_dir} already holds a run; resume it with --resume or pick --out.")
         try:
             write_text(run_dir / "config.json", json.dumps(to_dict(cfg), indent=2) + "\n")
+            write_provenance(run_dir, cfg.device, cfg.compile)
         except OSError as err:
             raise _write_error(run_dir, err) from None
         learner, imitation = setup_run(cfg, run_dir)
