@@ -7,7 +7,7 @@ TORCH_SPEC ?= torch==2.13.0
 STAMP := $(VENV)/.installed
 LINTED := src tests bench experiments examples
 
-.PHONY: run test lint format bench clean
+.PHONY: run test lint format bench results clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -32,6 +32,10 @@ lint: $(STAMP)
 format: $(STAMP)
 	$(BIN)/ruff format $(LINTED)
 	$(BIN)/ruff check --fix $(LINTED)
+
+# Every results table of README.md and docs/results.md, and every figure, from the runs in results/.
+results: $(STAMP)
+	$(BIN)/teamgail report results --out docs
 
 bench: $(STAMP)
 	$(BIN)/python bench/env_throughput.py

@@ -1,4 +1,4 @@
-"""Re-evaluate every finished sweep run's final checkpoint on many episodes, against issue 4's targets.
+"""Re-evaluate every finished sweep run's final checkpoint on many episodes, against the learning targets.
 
 .venv/bin/python experiments/final_evals.py [--episodes 1000] [--specs fig2 disc-lr ...]
 
@@ -7,8 +7,8 @@ whether a mean lands on one side of a target 0.2 steps away. This plays ``--epis
 episodes (sampled actions, ``replay.FINAL_EVAL_SEED``, the same for every run) with each finished
 run's final policy (results/<spec>/<variant>/<point>/seedS/checkpoint.pt, present only where the
 run was trained: checkpoints are not committed) through ``replay.final_eval``, which caches the
-figures next to it in final-eval-N.json. That file is committed, so the table below regenerates
-without the checkpoints. Prints one markdown
+figures next to it in final-eval-N.json. That file is committed, so `teamgail report` (make
+results) reads the figures without the checkpoints. Prints one markdown
 row per (spec, variant, env): the per-seed means, the mean over seeds ± its standard error (the
 spread of the seed means), and the target.
 """
@@ -28,8 +28,8 @@ from teamgail.experiment.shared import data_dir
 from teamgail.experts.registry import THESIS_TABLE2
 
 TARGET_FACTORS = {"pp-5x5": 1.2, "pcp-5x5": 1.2, "fc-5x5": 1.5, "pcp-10x10": 1.3}
-"""Issue 4's targets as multiples of the thesis' expert (Table 2): ≤ 1.2× / 1.2× / 1.5× at 2M env
-steps without BC, ≤ 1.3× on pcp-10x10 with online BC at 800k."""
+"""The learning targets as multiples of the thesis' expert (Table 2): ≤ 1.2× / 1.2× / 1.5× at 2M env
+steps without BC, ≤ 1.3× on pcp-10x10 with online BC at 800k (experiments/report.toml's ``targets``)."""
 
 
 def table(root: Path, specs: list[str] | None, episodes: int) -> str:
@@ -49,7 +49,7 @@ def table(root: Path, specs: list[str] | None, episodes: int) -> str:
             groups[(spec_dir.name, trial["variant"], env)].append((trial["seed"], record))
     lines = [
         f"| spec | variant | env | env steps | final mean steps/episode per seed ({episodes} episodes each) "
-        "| mean over seeds ± s.e. | issue-4 target | met |",
+        "| mean over seeds ± s.e. | learning target | met |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for (spec, variant, env), rows in sorted(groups.items()):

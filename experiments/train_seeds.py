@@ -4,9 +4,9 @@ Resumable: finished seeds are skipped, killed ones resumed from their checkpoint
 results/METHOD-ENV/seedS (metrics.csv, config.json and summary.json are committed; checkpoints and
 TensorBoard events are not). Prints the final evaluation per seed and their mean.
 
-    # issue 3: rl with the differentiable channel on pp-5x5, 2M env steps (target <= 12 steps/episode)
+    # rl with the differentiable channel on pp-5x5, 2M env steps (target <= 12 steps/episode)
     .venv/bin/python experiments/train_seeds.py --method rl --comm-channel differentiable --env pp-5x5
-    # issue 4: the thesis method without BC at 2M env steps (targets: pp 10.3, pcp 11.6, fc 21.7)
+    # the thesis method without BC at 2M env steps (targets: pp 10.3, pcp 11.6, fc 21.7)
     .venv/bin/python experiments/train_seeds.py --method ours --env pcp-5x5
 """
 

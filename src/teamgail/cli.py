@@ -359,6 +359,25 @@ def plot(
         print(f"wrote {path}")
 
 
+def report(
+    results: Annotated[Path, tyro.conf.Positional] = Path("results"),
+    out: Path = Path("docs"),
+    figures: bool = True,
+    check: bool = False,
+) -> None:
+    """Regenerate the README's results table, docs/results.md's tables and claims, and every figure from results/.
+
+    Args:
+        results: The results root; the tables and claims are RESULTS/../experiments/{report,claims}.toml.
+        out: The docs directory: OUT/results.md and OUT/../README.md are filled, figures go to OUT/figures/.
+        figures: Draw the figures too (the pages alone take seconds).
+        check: Write nothing; fail when a page differs from what the results give.
+    """
+    from teamgail.analysis.report import command
+
+    command(results, out, out.resolve().parent / "README.md", figures, check)
+
+
 COMMANDS: dict[str, Callable[..., None]] = {
     "train": train,
     "eval": evaluate,
@@ -372,6 +391,7 @@ COMMANDS: dict[str, Callable[..., None]] = {
     "quickstart": quickstart,
     "sweep": sweep,
     "plot": plot,
+    "report": report,
 }
 
 

@@ -43,7 +43,7 @@ def _git_head() -> str | None:
 def test_a_run_records_its_code_libraries_and_machine(tmp_path: Path) -> None:
     train(ONE, run_dir=tmp_path / "r")
     record = json.loads((tmp_path / "r" / provenance.PROVENANCE_FILE).read_text())
-    assert KEYS <= set(record)
+    assert set(record) >= KEYS
     assert record["teamgail_version"] == __version__
     assert record["torch"] == torch.__version__ and record["numpy"] == numpy.__version__
     assert record["device"] == "cpu" and record["compile"] is False
@@ -58,7 +58,7 @@ def test_every_population_member_records_provenance(tmp_path: Path) -> None:
     train_population(configs, tmp_path / "pop")
     for s in (0, 1):
         record = json.loads((tmp_path / "pop" / f"seed-{s}" / provenance.PROVENANCE_FILE).read_text())
-        assert KEYS <= set(record)
+        assert set(record) >= KEYS
 
 
 def test_without_git_the_commit_is_null_and_nothing_fails(monkeypatch: pytest.MonkeyPatch) -> None:

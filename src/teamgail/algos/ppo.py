@@ -3,8 +3,8 @@
 A rollout of T steps × E copies is cut into S = (T/L)·E segments of L whole-team steps; each
 minibatch of B segments is re-run from the segments' stored GRU states, so before any update the
 PPO ratio is exactly 1. Advantages are recomputed with the current critic at each epoch and
-normalised per agent over the minibatch. Extra loss terms (reconstruction, BC of the next
-issue) plug in per minibatch through ``extra_loss``; they see the same forward pass.
+normalised per agent over the minibatch. Extra loss terms (reconstruction, online BC) plug in
+per minibatch through ``extra_loss``; they see the same forward pass.
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 Kinds (``make_discriminator``): ``local`` D_i(o_i, a_i), ``central`` D(o, a), ``mixed``
 D_i(o, a_i), and ``control`` — a mixed discriminator that is never trained (``trainable``
-False; needs no demonstrations), the issue's control method measuring what the per-step cost of
+False; needs no demonstrations), the ``control`` method, measuring what the per-step cost of
 an untrained ``log D`` reward (the termination bias of GAIL on variable-horizon tasks) achieves alone.
 """
 

@@ -1,0 +1,156 @@
+"""teamgail report: arms read from run files, claim verdicts from their CIs, generated blocks, and the checks."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from teamgail.analysis import claims as claims_mod
+from teamgail.analysis.claims import Arm, make_arm, read_toml, verdict
+from teamgail.analysis.report import Sources, render_page, report
+from teamgail.cli import main
+from teamgail.errors import TeamGailError
+from teamgail.experiment.spec import load_spec
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _arm(low: float, high: float, name: str = "a") -> Arm:
+    run = claims_mod.RunValue(Path(name), 0, (low + high) / 2, 1000, "before provenance", Path(name))
+    return Arm(name, (run,), (low + high) / 2, low, high)
+
+
+def test_lower_is_held_only_when_the_first_interval_lies_below_every_other() -> None:
+    assert verdict([_arm(1, 2), _arm(3, 4), _arm(2.5, 5)], "lower") == "held"
+    assert verdict([_arm(1, 3), _arm(2, 4)], "lower") == "inconclusive"
+    assert verdict([_arm(5, 6), _arm(1, 2), _arm(7, 8)], "lower") == "not held"  # one other arm is below it
+    assert verdict([_arm(1, 2), Arm("empty", (), float("nan"), float("nan"), float("nan"))], "lower") == "not run"
+
+
+def test_similar_can_be_refuted_but_never_shown_by_overlap() -> None:
+    assert verdict([_arm(1, 3), _arm(2, 4), _arm(2.5, 3.5)], "similar") == "inconclusive"
+    assert verdict([_arm(1, 2), _arm(1.5, 4), _arm(3, 5)], "similar") == "not held"
+    with pytest.raises(TeamGailError, match="unknown expectation"):
+        verdict([_arm(1, 2), _arm(3, 4)], "higher")
+
+
+def _run(root: Path, rel: str, seed: int, evals: list[float], final: float | None = None, done: bool = True) -> Path:
+    """A run directory with the files the report reads: config, metrics (evaluations), summary, final eval."""
+    d = root / rel
+    d.mkdir(parents=True)
+    (d / "config.json").write_text(json.dumps({"env": "pp-5x5", "seed": seed, "eval_episodes": 100}))
+    rows = ["iteration,env_steps,eval_mean_steps"]
+    for i, v in enumerate(evals):
+        rows += [f"{2 * i + 1},{100 * (2 * i + 1)},", f"{2 * i + 2},{100 * (2 * i + 2)},{v}"]
+    (d / "metrics.csv").write_text("\n".join(rows) + "\n")
+    if done:
+        (d / "summary.json").write_text(json.dumps({"final_eval_mean_steps": evals[-1], "env_steps": 400}))
+    if final is not None:
+        (d / "final-eval-1000.json").write_text(json.dumps({"mean_steps": final, "episodes": 1000}))
+    return d
+
+
+def _results(tmp_path: Path) -> Path:
+    res = tmp_path / "results"
+    _run(res, "spec/a/env=pp-5x5/seed0", 0, [20.0, 12.0], final=11.0)
+    _run(res, "spec/a/env=pp-5x5/seed1", 1, [18.0, 13.0])  # no cached final: its last logged evaluation
+    _run(res, "spec/a/env=pp-5x5/seed2", 2, [19.0], done=False)  # unfinished: left out
+    _run(res, "spec/b/env=pp-5x5/seed0", 0, [30.0, 25.0], final=24.0)
+    _run(res, "spec/b/env=pp-5x5/seed1", 1, [31.0, 26.0], final=26.0)
+    (res / "spec/b/env=pp-5x5/seed0/provenance.json").write_text(json.dumps({"git_commit": "0123456789abcdef"}))
+    shared = res / "other/a/env=pp-5x5/seed0"
+    shared.mkdir(parents=True)
+    (shared / "shared.json").write_text(json.dumps({"same_as": "../../../../spec/a/env=pp-5x5/seed0"}))
+    return res
+
+
+def test_an_arm_reads_each_finished_runs_metric(tmp_path: Path) -> None:
+    res = _results(tmp_path)
+    arm = make_arm(res, "a", "spec/a/env=pp-5x5/seed*")
+    assert [(r.seed, r.value, r.episodes) for r in arm.runs] == [(0, 11.0, 1000), (1, 13.0, 100)]
+    assert arm.mean == 12.0 and 11.0 <= arm.low <= arm.high <= 13.0
+    assert [r.value for r in make_arm(res, "a", "spec/a/env=pp-5x5/seed*", "first_eval").runs] == [20.0, 18.0]
+    assert [r.value for r in make_arm(res, "a", "spec/a/env=pp-5x5/seed*", "eval_mean").runs] == [16.0, 15.5]
+    assert make_arm(res, "s", "other/a/env=pp-5x5/seed*").runs[0].value == 11.0  # through shared.json
+    codes = [r.code for r in make_arm(res, "b", "spec/b/env=pp-5x5/seed*").runs]
+    assert codes == ["0123456789ab", "before provenance"]
+    assert not make_arm(res, "none", "spec/c/*/seed*").runs
+    with pytest.raises(TeamGailError, match="unknown metric"):
+        make_arm(res, "a", "spec/a/*/seed*", "best")
+
+
+CLAIMS = """
+[[claim]]
+thesis = "§9"
+figure = "fig9"
+text = "a ends below b"
+arms = [{ name = "a", runs = "spec/a/env=pp-5x5/seed*" }, { name = "b", runs = "spec/b/env=pp-5x5/seed*" }]
+"""
+SPEC = """
+[[table]]
+name = "t"
+kind = "arms"
+rows = [{ label = "a", runs = "spec/a/env=pp-5x5/seed*" }, { label = "b", runs = "spec/b/env=pp-5x5/seed*" }]
+"""
+PAGE = "# R\n\n<!-- report:claims -->\nold\n<!-- /report:claims -->\n\n<!-- report:t -->\n<!-- /report:t -->\nend\n"
+
+
+def _sources(tmp_path: Path) -> Sources:
+    (tmp_path / "experiments").mkdir()
+    (tmp_path / "experiments" / "claims.toml").write_text(CLAIMS)
+    (tmp_path / "experiments" / "report.toml").write_text(SPEC)
+    return Sources(
+        _results(tmp_path), tmp_path / "experiments" / "report.toml", tmp_path / "experiments" / "claims.toml"
+    )
+
+
+def test_render_fills_the_claims_and_tables_from_the_runs(tmp_path: Path) -> None:
+    src = _sources(tmp_path)
+    page = render_page(PAGE, src)
+    assert page.startswith("# R\n\n<!-- report:claims -->\n") and page.endswith("<!-- /report:t -->\nend\n")
+    (claim,) = [line for line in page.splitlines() if line.startswith("| [§9](#fig9)")]
+    assert "a 12.00 [" in claim and claim.endswith("| 2 | **held** |")
+    assert "1 claims: 1 held." in page
+    assert "| a | 11.00, 13.00 | 12.00 [" in page
+    assert "Final values: 1 on 100 episodes, 3 on 1,000 episodes" in page
+    assert "before provenance (3 runs)" in page and "0123456789ab (1 run)" in page
+    assert render_page(page, src) == page  # filling is idempotent
+    with pytest.raises(TeamGailError, match="no table 'nope'"):
+        render_page("<!-- report:nope -->\n<!-- /report:nope -->\n", src)
+
+
+def test_check_fails_on_a_stale_page_and_passes_once_regenerated(tmp_path: Path, capsys) -> None:
+    src = _sources(tmp_path)
+    docs, readme = tmp_path / "docs", tmp_path / "README.md"
+    docs.mkdir()
+    (docs / "results.md").write_text(PAGE)
+    readme.write_text("# readme\n")
+    args = [str(src.results), "--out", str(docs)]
+    with pytest.raises(SystemExit) as stop:
+        main(["report", *args, "--check"])
+    assert stop.value.code == 2 and "make results" in capsys.readouterr().err
+    main(["report", *args, "--no-figures"])
+    main(["report", *args, "--check"])
+    assert "up to date" in capsys.readouterr().out
+    assert report(src, docs, readme, check=True) == []
+
+
+def test_report_figures_name_only_existing_specs_envs_and_lines(tmp_path: Path) -> None:
+    """A typo in report.toml's figures would silently drop a panel or a line (they are filtered to what exists)."""
+    specs = {}
+    for path in (ROOT / "experiments").glob("*.toml"):
+        if path.name in ("report.toml", "claims.toml"):
+            continue
+        spec = load_spec(path, results=tmp_path)
+        if spec.kind == "train":
+            specs[spec.name] = spec
+    for fig in read_toml(ROOT / "experiments" / "report.toml")["figure"]:
+        if "runs" in fig:
+            continue
+        assert set(fig["specs"]) <= set(specs), fig["name"]
+        trials = [t for name in fig["specs"] for t in specs[name].trials]
+        assert set(fig.get("envs", [])) <= {t.config.env for t in trials}, fig["name"]
+        labels = {" ".join([t.variant, *(f"{k}={v}" for k, v in t.point if k != "env")]) for t in trials}
+        assert set(fig.get("lines", [])) <= labels, fig["name"]
