@@ -33,9 +33,11 @@ format: $(STAMP)
 	$(BIN)/ruff format $(LINTED)
 	$(BIN)/ruff check --fix $(LINTED)
 
-# Every results table of README.md and docs/results.md, and every figure, from the runs in results/.
+# Every results table of README.md and docs/results.md, and every figure, from the runs in results/;
+# docs/performance.md's tables from the stored benchmark outputs in bench/output/.
 results: $(STAMP)
 	$(BIN)/teamgail report results --out docs
+	$(BIN)/python bench/update_docs.py
 
 bench: $(STAMP)
 	$(BIN)/python bench/env_throughput.py

@@ -127,7 +127,8 @@ def test_checked_in_specs_validate(tmp_path: Path, name: str, trials: int) -> No
 
 def test_every_checked_in_spec_is_validated_above() -> None:
     marks = next(m for m in test_checked_in_specs_validate.pytestmark if m.name == "parametrize")
-    assert {name for name, _ in marks.args[1]} == {p.stem for p in EXPERIMENTS.glob("*.toml")}
+    not_specs = {"report", "claims"}  # `teamgail report`'s tables and the thesis' claims
+    assert {name for name, _ in marks.args[1]} == {p.stem for p in EXPERIMENTS.glob("*.toml")} - not_specs
 
 
 def test_fig_specs_encode_the_thesis_settings(tmp_path: Path) -> None:

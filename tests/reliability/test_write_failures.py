@@ -1,7 +1,7 @@
 """A full disk at any write of a run: one-line RunWriteError, the earlier checkpoint intact, resume is exact.
 
-Every durable write of a run (config.json, each metrics row, each checkpoint, best.pt at an improving
-evaluation, summary.json) ends in ``os.fsync``; the fake below makes the N-th one fail with ENOSPC,
+Every durable write of a run (config.json, provenance.json, each metrics row, each checkpoint, best.pt
+at an improving evaluation, summary.json) ends in ``os.fsync``; the fake below makes the N-th one fail with ENOSPC,
 for every N of a tiny run.
 A real full disk (a size-limited tmpfs, failing inside ``write``) and read-only or unwritable
 directories are in test_sandbox.py.
@@ -51,15 +51,15 @@ def reference(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
 
 
 def test_every_write_is_counted(reference: dict[str, Any]) -> None:
-    # config.json, then per iteration a metrics row and a checkpoint (and best.pt before them at an
-    # evaluation that beats the earlier ones: the first always does), then summary.json
+    # config.json and provenance.json, then per iteration a metrics row and a checkpoint (and best.pt
+    # before them at an evaluation that beats the earlier ones: the first always does), then summary.json
     assert 1 <= reference["best"] <= 2  # evaluations at iterations 2 and 3
-    assert reference["writes"] == 1 + 2 * TINY.iterations + reference["best"] + 1
+    assert reference["writes"] == 2 + 2 * TINY.iterations + reference["best"] + 1
     assert sum(".best.pt." in n for n in reference["names"]) == reference["best"]
     assert sum(".checkpoint.pt." in n for n in reference["names"]) == TINY.iterations
 
 
-@pytest.mark.parametrize("fail_at", range(1, 1 + 2 * TINY.iterations + 2 + 2))
+@pytest.mark.parametrize("fail_at", range(1, 1 + 2 + 2 * TINY.iterations + 2 + 1))
 def test_disk_full_at_nth_write(
     fail_at: int, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, reference: dict[str, Any]
 ) -> None:
