@@ -154,3 +154,20 @@ def test_report_figures_name_only_existing_specs_envs_and_lines(tmp_path: Path) 
         assert set(fig.get("envs", [])) <= {t.config.env for t in trials}, fig["name"]
         labels = {" ".join([t.variant, *(f"{k}={v}" for k, v in t.point if k != "env")]) for t in trials}
         assert set(fig.get("lines", [])) <= labels, fig["name"]
+
+
+def test_probe_tables_read_the_scripts_json(tmp_path: Path) -> None:
+    from teamgail.analysis.probes import action_table, channel_table
+
+    decoded = {"r2": 0.5, "r2_seen": 0.75, "error_seen": 2.0, "chance_error_seen": 5.0}
+    rows = [{"source": "run A", "messages": decoded, "positions": {**decoded, "r2": 0.25}}]
+    (tmp_path / "c.json").write_text(json.dumps({"env": "pcp-10x10", "rows": rows}))
+    channel = channel_table(tmp_path, {"files": ["c.json"]})
+    assert "| run A | 0.50 / 0.25 | 0.75 / 0.75 | 2.00 / 2.00 (5.00) |" in channel
+    team = {"team": "t", "mean_steps": 40.0, "success": 0.5, "special": 0.1, "on_target": 0.25}
+    team |= {"presses_on_target_per_episode": 3.0, "on_target_at_end_predator": 1.0, "on_target_at_end_capture": 0.5}
+    (tmp_path / "a.json").write_text(json.dumps({"rows": [team]}))
+    table = action_table(tmp_path, {"files": ["a.json"], "classes": ["predator", "capture"]})
+    assert "| t | 40.00 | 50.0 % | 10.0 % | 25.0 % | 3.00 | 1.00 | 0.50 |" in table
+    with pytest.raises(TeamGailError, match="does not exist"):
+        channel_table(tmp_path, {"files": ["missing.json"]})
