@@ -1,0 +1,68 @@
+"""A real numerical fault in one population member: it stops alone, its last good checkpoint stays, the others go on.
+
+One member of a two-member ``train --seeds`` population gets NaN rewards in iteration 2 (they reach
+its losses and, through the batched PPO step, its parameters). That member must stop with its
+iteration-1 checkpoint byte for byte, the other must finish exactly as in an uninterrupted
+population (the NaN does not cross members inside the batched step), and resuming the population
+once the fault is gone must finish the stopped member exactly as the uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+from pathlib import Path
+from typing import Any
+
+import pytest
+import torch
+from reliability_helpers import TINY, metric_values
+
+from teamgail.cli import main
+from teamgail.experiment import population as pop
+from teamgail.experiment import recorder as recorder_mod
+from teamgail.experiment.health import NumericalError
+
+FAULT_AT = 2
+MEMBERS = [dataclasses.replace(TINY, seed=s) for s in (0, 1)]
+
+
+def test_a_nan_member_stops_alone_and_its_checkpoint_survives(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    torch.set_num_threads(1)
+    pop.train_population(MEMBERS, tmp_path / "reference")
+    saved: dict[tuple[str, int], str] = {}
+    real_save, real_hooks = recorder_mod.save_checkpoint, pop._hooks
+
+    def recording_save(path: Path, state: dict[str, Any]) -> None:
+        real_save(path, state)
+        if path.name == "checkpoint.pt":
+            saved[(path.parent.name, int(state["iteration"]))] = hashlib.sha256(path.read_bytes()).hexdigest()
+
+    def hooks(recorder: pop.RunRecorder) -> Any:
+        found = real_hooks(recorder)
+        if recorder.run_dir.name != "seed-1":
+            return found
+        learner = recorder.learner
+
+        def reward_fn(buf: Any) -> torch.Tensor:  # iteration 2 of seed-1 only
+            return buf.rewards * float("nan") if learner.iteration + 1 == FAULT_AT else buf.rewards
+
+        return {**found, "reward_fn": reward_fn}
+
+    monkeypatch.setattr(recorder_mod, "save_checkpoint", recording_save)
+    monkeypatch.setattr(pop, "_hooks", hooks)
+    out = tmp_path / "pop"
+    with pytest.raises(NumericalError, match=r"1 of 2 members stopped \(iteration 2: .*last checkpoint \(iteration 1\)"):
+        pop.train_population(MEMBERS, out)
+    assert [it for name, it in saved if name == "seed-1"] == [1]
+    assert hashlib.sha256((out / "seed-1" / "checkpoint.pt").read_bytes()).hexdigest() == saved[("seed-1", 1)]
+    assert not (out / "seed-1" / "summary.json").exists() and len(metric_values(out / "seed-1")) == FAULT_AT
+    assert (out / "seed-0" / "summary.json").exists()  # the other member finished its budget
+    assert metric_values(out / "seed-0") == metric_values(tmp_path / "reference" / "seed-0")
+
+    monkeypatch.undo()  # the fault is gone: the resumed population finishes the stopped member exactly
+    main(["train", "--resume", str(out), "--no-progress"])
+    for name in ("seed-0", "seed-1"):
+        assert metric_values(out / name) == metric_values(tmp_path / "reference" / name), name
+        torch.load(out / name / "checkpoint.pt", weights_only=True)
+    assert not list(out.rglob(".*.tmp"))
