@@ -16,7 +16,7 @@ from typing import Any
 
 import pytest
 import torch
-from reliability_helpers import TINY, metric_values
+from reliability_helpers import TINY, TINY_FLAGS, assert_one_line_error, metric_values, run_cli
 
 from teamgail.cli import main
 from teamgail.experiment import population as pop
@@ -52,7 +52,9 @@ def test_a_nan_member_stops_alone_and_its_checkpoint_survives(tmp_path: Path, mo
     monkeypatch.setattr(recorder_mod, "save_checkpoint", recording_save)
     monkeypatch.setattr(pop, "_hooks", hooks)
     out = tmp_path / "pop"
-    with pytest.raises(NumericalError, match=r"1 of 2 members stopped \(iteration 2: .*last checkpoint \(iteration 1\)"):
+    with pytest.raises(
+        NumericalError, match=r"1 of 2 members stopped \(iteration 2: .*last checkpoint \(iteration 1\)"
+    ):
         pop.train_population(MEMBERS, out)
     assert [it for name, it in saved if name == "seed-1"] == [1]
     assert hashlib.sha256((out / "seed-1" / "checkpoint.pt").read_bytes()).hexdigest() == saved[("seed-1", 1)]
@@ -66,3 +68,33 @@ def test_a_nan_member_stops_alone_and_its_checkpoint_survives(tmp_path: Path, mo
         assert metric_values(out / name) == metric_values(tmp_path / "reference" / name), name
         torch.load(out / name / "checkpoint.pt", weights_only=True)
     assert not list(out.rglob(".*.tmp"))
+
+
+class _Killed(BaseException):
+    """Stands for a SIGKILL: nothing after it runs, no handler sees it."""
+
+
+def test_a_population_killed_while_writing_its_members_configs_starts_again(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    real_write = pop.write_text
+
+    def write_text(path: Path, text: str) -> None:
+        if path.parent.name == "seed-1" and path.name == "config.json":
+            raise _Killed
+        real_write(path, text)
+
+    monkeypatch.setattr(pop, "write_text", write_text)
+    out = tmp_path / "pop"
+    flags = [*TINY_FLAGS, "--seeds", "0,1", "--out", out]
+    killed = run_cli("train", *flags)
+    assert killed.rc == "EXC" and "_Killed" in killed.stderr
+    monkeypatch.undo()
+    assert (out / pop.INDEX).exists() and (out / "seed-0" / "config.json").exists()
+    # Neither resume nor a restart could go on before: each pointed at the other.
+    assert_one_line_error(run_cli("train", "--resume", out, "--no-progress"), "killed as it started", "--seeds")
+    assert run_cli("train", *flags).rc == 0
+    assert [len(metric_values(out / name)) for name in ("seed-0", "seed-1")] == [TINY.iterations] * 2
+    assert not list(out.rglob(".*.tmp"))
+    # Once a member has trained, the same command refuses as before: the population is resumed, not replaced.
+    assert_one_line_error(run_cli("train", *flags), "already holds a run")

@@ -123,7 +123,9 @@ def train_population(
     dirs = [Path(d) for d in dirs]
     if len({d.resolve() for d in dirs}) != len(dirs):
         raise TeamGailError("the members of a population need distinct directories (distinct seeds).")
-    if (out is not None and (Path(out) / INDEX).exists()) or any((d / "config.json").exists() for d in dirs):
+    again = out is not None and _killed_while_starting(Path(out))  # nothing was trained: start over it
+    held = (out is not None and (Path(out) / INDEX).exists()) or any((d / "config.json").exists() for d in dirs)
+    if held and not again:
         where = out if out is not None else next(d for d in dirs if (d / "config.json").exists())
         raise TeamGailError(f"{where} already holds a run; resume it with --resume {where} or pick another --out.")
     if out is not None:
@@ -137,6 +139,19 @@ def train_population(
         built = [setup_run(cfg, d) for cfg, d in zip(cfgs, dirs)]
         recorders = [RunRecorder(cfg, d, lrn, im, None) for cfg, d, (lrn, im) in zip(cfgs, dirs, built)]
         return _loop(recorders, progress)
+
+
+def _killed_while_starting(out: Path) -> bool:
+    """``out``'s population was killed while its members' configs were written, before any member trained.
+
+    Every config.json is written before any member's setup, so a member without one means nothing was
+    learned yet: starting the population again over it loses nothing (and nothing else can continue it)."""
+    try:
+        dirs = [out / str(n) for n in json.loads((out / INDEX).read_text())["members"]]
+    except (OSError, ValueError, KeyError, TypeError):
+        return False
+    trained = any((d / f).exists() for d in dirs for f in ("metrics.csv", "checkpoint.pt"))
+    return not trained and any(not (d / "config.json").exists() for d in dirs)
 
 
 def is_population(path: Path) -> bool:
@@ -163,6 +178,11 @@ def resume_population(
         states: list[dict[str, Any] | None] = []
         cfgs: list[TrainConfig] = []
         for d in dirs:
+            if not (d / "config.json").exists() and _killed_while_starting(Path(out)):
+                raise TeamGailError(
+                    f"member {d} holds no run (no config.json): the population was killed as it started; "
+                    f"start it again with the same `teamgail train --seeds ... --out {out}`."
+                )
             if not (d / "config.json").exists():
                 raise TeamGailError(f"member {d} holds no run (no config.json); start the population anew.")
             locks.enter_context(run_lock(d))
