@@ -1,288 +1,163 @@
-"""Crash soak: SIGKILL `teamgail train` and `teamgail demos` at random moments, then check, resume and compare.
+"""Crash soak: SIGKILL `teamgail train`, `train --seeds`, `sweep --population-size` and `demos` at random moments,
+then check every file, recover, and compare with uninterrupted runs; the figures go to docs/reliability.md.
 
-For each train trial a fresh `teamgail train` (alternately rl and ours; ours generates its demos
-inside the run directory, so that write is in the window too) is SIGKILLed at a moment drawn
-uniformly from its working life: from a sign of work to the end, a span W measured on an
-uninterrupted reference run. Half the train trials count from config.json to the process exit,
-half from the first metrics row to summary.json (setup and interpreter exit take most of a tiny
-run; this puts half the kills inside the training loop); demos trials from the first progress
-output to the exit. Anchoring at such an event
-instead of the process start keeps the kills inside the work when the machine's load (and so the
-2-10 s interpreter start) changes between the reference and a trial.
-Then every file must load or be absent (config.json, checkpoint.pt CRC-checked, metrics.csv rows
-complete, summary.json, the demos cache), `teamgail train --resume` (or a fresh start when the kill
-came before config.json) must finish, and its metrics.csv must equal the uninterrupted run's,
-timing columns aside. Demos trials kill `teamgail demos` the same way; the output must be absent or
-complete, and the rerun must produce the reference dataset. Sweep trials SIGKILL the whole process
-group of `teamgail sweep --workers 2` (driver and pool workers, as a crash or an OOM kill of the
-session would) over a 4-trial spec, rerun the sweep, and compare every trial's metrics with an
-uninterrupted sweep's. Results go to WORK/soak.json and a summary table to stdout
-(docs/reliability.md quotes it).
+Each kill's moment is drawn uniformly from the working life of the same command run uninterrupted
+first (the reference), counted from a sign of work so that the 2-10 s interpreter start, which
+changes with the machine's load, does not push the kills out of the work:
 
-    .venv/bin/python experiments/crash_soak.py --trials 20 --work /tmp/teamgail-soak
-    .venv/bin/python experiments/crash_soak.py --parts sweep --trials 10
+- ``train`` (alternately rl and ours; ours generates its demos inside the run directory): half the
+  kills from config.json to the exit, half from the first metrics row to summary.json (setup and
+  interpreter exit take most of a tiny run; this puts half the kills inside the training loop).
+  Recovery: ``train --resume``, or the same command again when the kill came before config.json.
+- ``population`` (``train --seeds 0,1``, rl and ours): a third of the kills from the launch to the
+  first metrics row (start-up, population.json, the members' configs and demos), a third from
+  population.json to the exit, a third from the first row to the last summary.json. Recovery:
+  ``train --resume OUT``, or the same command again when some member has no config.json yet.
+- ``sweep`` (4 trials packed by ``--population-size 2`` into two populations, ``--workers 2``):
+  the whole process group (driver and pool workers) from the first config.json to the exit; the
+  sweep is then run again.
+- ``demos``: from the first progress output to the exit; the output must be absent or complete,
+  and the rerun must give the reference arrays.
+
+After recovery every member's and trial's metrics.csv must equal the uninterrupted run's (timing
+columns aside), every checkpoint.pt and best.pt must load with ``torch.load(weights_only=True)``,
+and no ``.NAME.*.tmp`` file of an atomic write may be left. The records go to
+results/crash-soak/soak.json and the figures into docs/reliability.md's ``<!-- soak -->`` block:
+
+    nice -n 5 .venv/bin/python experiments/crash_soak.py --trials train=10,population=20,sweep=10,demos=10
+    .venv/bin/python experiments/crash_soak.py --update docs/reliability.md   # the block from the stored json
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
+import datetime
 import json
 import os
 import random
+import shlex
 import shutil
-import signal
-import subprocess
 import sys
-import time
-from collections import Counter
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from soak.checks import metrics
+from soak.groups import (
+    SWEEP_SPEC,
+    population_command,
+    population_events,
+    population_metrics,
+    population_trial,
+    sweep_command,
+    sweep_metrics,
+    sweep_trial,
+)
+from soak.kill import event_times, teamgail
+from soak.report import PARTS, update_page
+from soak.single import DEMOS, METHODS, TRAIN, demos_trial, train_events, train_trial
 from teamgail.data.dataset import load_demonstrations
-from teamgail.experiment.checkpoint import load_checkpoint
-from teamgail.experiment.config import load_config
-from teamgail.experiment.run import TIMING_PREFIX, MetricsFile
 
-TRAIN = ["--env", "pp-5x5", "--iterations", "6", "--num-envs", "16", "--ppo.rollout-steps", "256"]
-TRAIN += ["--ppo.epochs", "1", "--eval-every", "2", "--eval-episodes", "10", "--checkpoint-every", "2", "--no-progress"]
-METHODS = {"rl": [], "ours": ["--method", "ours", "--imitation.demo-steps", "1000"]}
-DEMOS = ["pp-5x5", "--steps", "20000", "--seed", "3"]
-SWEEP_SPEC = """name = "soak"
-seeds = [0, 1]
-[base]
-env = "pp-5x5"
-iterations = 6
-num_envs = 16
-eval_every = 2
-eval_episodes = 10
-checkpoint_every = 2
-ppo.rollout_steps = 256
-ppo.epochs = 1
-[[variants]]
-name = "rl"
-method = "rl"
-[[variants]]
-name = "ours"
-method = "ours"
-imitation.demo_steps = 1000
-"""
+ROOT = Path(__file__).resolve().parents[1]
+ANCHORS = (
+    "config.json or the first metrics row (train), the launch, population.json or a member's first row "
+    "(train --seeds), the first config.json (sweep), the first progress output (demos)"
+)
 
 
-def teamgail(*args: str | Path) -> list[str]:
-    return [sys.executable, "-m", "teamgail.cli", *map(str, args)]
+def parse_trials(text: str, parts: list[str]) -> dict[str, int]:
+    """``20`` (every part) or ``train=10,population=20``: trials per part."""
+    if "=" not in text:
+        return {p: int(text) for p in parts}
+    counts = {k: int(v) for k, v in (item.split("=") for item in text.split(","))}
+    unknown = set(counts) - set(PARTS)
+    if unknown:
+        raise SystemExit(f"unknown parts {sorted(unknown)}; the parts are {', '.join(PARTS)}.")
+    return {p: counts.get(p, 0) for p in parts}
 
 
-def start(cmd: list[str], log: Path) -> subprocess.Popen[bytes]:
-    with open(log, "wb") as fh:
-        return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=fh)
-
-
-def wait_ready(proc: subprocess.Popen[bytes], ready: Callable[[], bool]) -> None:
-    while proc.poll() is None and not ready():
-        time.sleep(0.002)
-
-
-def event_times(cmd: list[str], events: dict[str, Callable[[], bool]], log: Path) -> dict[str, float]:
-    """Run ``cmd`` to completion (it must succeed); when each event (in order) and the exit happened."""
-    proc, seen = start(cmd, log), {}
-    for name, ready in events.items():
-        wait_ready(proc, ready)
-        seen[name] = time.perf_counter()
-    if proc.wait() != 0:
-        raise SystemExit(f"reference run failed: {log.read_text()[-2000:]}")
-    return {**seen, "exit": time.perf_counter()}
-
-
-def train_events(run_dir: Path) -> dict[str, Callable[[], bool]]:
-    """The kill anchors of a train run: config.json written, first metrics row written; then summary.json."""
-    rows = run_dir / "metrics.csv"
-    return {
-        "config": (run_dir / "config.json").exists,
-        "row": lambda: rows.exists() and rows.read_text().count("\n") > 1,
-        "summary": (run_dir / "summary.json").exists,
-    }
-
-
-def kill_after(cmd: list[str], ready: Callable[[], bool], delay: float, log: Path, group: bool = False) -> bool:
-    """Start ``cmd``, SIGKILL it (``group``: its whole process group) ``delay`` s after ``ready()``.
-
-    True when it was still running (a real kill)."""
-    with open(log, "wb") as fh:
-        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=fh, start_new_session=group)
-    wait_ready(proc, ready)
-    try:
-        proc.wait(timeout=delay)
-        return False
-    except subprocess.TimeoutExpired:
-        if group:
-            os.killpg(proc.pid, signal.SIGKILL)
-        else:
-            proc.send_signal(signal.SIGKILL)
-        proc.wait()
-        return True
-
-
-def metrics(run_dir: Path) -> list[dict[str, str]]:
-    rows = MetricsFile.read(run_dir / "metrics.csv")
-    return [{k: v for k, v in r.items() if not k.startswith(TIMING_PREFIX)} for r in rows]
-
-
-def run_files(run_dir: Path) -> str:
-    """Check every file of a killed run loads or is absent; returns where the kill landed."""
-    if not (run_dir / "config.json").exists():
-        return "before config.json"
-    load_config(run_dir / "config.json")
-    for demos in run_dir.glob("demos-*.h5"):
-        load_demonstrations(demos)
-    rows = MetricsFile.read(run_dir / "metrics.csv")
-    text = (run_dir / "metrics.csv").read_text() if (run_dir / "metrics.csv").exists() else ""
-    assert len(rows) == max(text.count("\n") - 1, 0), "a complete metrics line did not parse"
-    assert [int(float(r["iteration"])) for r in rows] == list(range(1, len(rows) + 1))
-    if (run_dir / "summary.json").exists():
-        json.loads((run_dir / "summary.json").read_text())
-        return "after summary.json"
-    if (run_dir / "checkpoint.pt").exists():
-        it = int(load_checkpoint(run_dir / "checkpoint.pt")["iteration"])
-        assert len(rows) >= it
-        return f"after checkpoint {it}"
-    return f"before the first checkpoint ({len(rows)} rows)"
-
-
-def train_trial(
-    work: Path, i: int, method: str, anchor: str, delay: float, reference: list[dict[str, str]]
-) -> dict[str, Any]:
-    run_dir = work / f"train-{i}"
-    cmd = teamgail("train", *TRAIN, *METHODS[method], "--out", run_dir)
-    killed = kill_after(cmd, train_events(run_dir)[anchor], delay, work / "log.txt")
-    record: dict[str, Any] = {"trial": i, "method": method, "anchor": anchor, "delay": round(delay, 3)}
-    record["killed"] = killed
-    try:
-        record["landed"] = run_files(run_dir)
-        fresh = not (run_dir / "config.json").exists()
-        again = cmd if fresh else teamgail("train", "--resume", run_dir, "--no-progress")
-        subprocess.run(again, check=True, capture_output=True, text=True)
-        record["resumed"] = True
-        record["identical"] = metrics(run_dir) == reference
-    except (AssertionError, subprocess.CalledProcessError, Exception) as err:
-        record["error"] = f"{type(err).__name__}: {getattr(err, 'stderr', None) or err}"
-    shutil.rmtree(run_dir, ignore_errors=True)
-    return record
-
-
-def demos_trial(work: Path, i: int, delay: float, reference: Any) -> dict[str, Any]:
-    out = work / f"demos-{i}.h5"
-    cmd = teamgail("demos", *DEMOS, "--out", out)
+def references(work: Path, parts: set[str]) -> tuple[dict[str, float], dict[str, Any]]:
+    """Run each part's command uninterrupted: the working-life spans (s) and what the recovered runs must equal."""
+    spans: dict[str, float] = {}
+    refs: dict[str, Any] = {}
     log = work / "log.txt"
-    killed = kill_after(cmd, lambda: log.stat().st_size > 0, delay, log)
-    record: dict[str, Any] = {"trial": i, "delay": round(delay, 3), "killed": killed}
-    try:
-        if out.exists():
-            load_demonstrations(out)
-            record["landed"] = "after the rename (complete file)"
-        else:
-            temps = list(work.glob(f".{out.name}.*.tmp"))
-            record["landed"] = "while writing the temp file" if temps else "before writing"
-            subprocess.run(cmd, check=True, capture_output=True, text=True)
-        data = load_demonstrations(out)
-        same = dataclasses.replace(data, meta=dataclasses.replace(data.meta, created=reference.meta.created))
-        record["identical"] = same.equals(reference)
-    except Exception as err:
-        record["error"] = f"{type(err).__name__}: {getattr(err, 'stderr', None) or err}"
-    out.unlink(missing_ok=True)
-    return record
+    for method, extra in METHODS.items() if "train" in parts else ():
+        ref = work / f"ref-{method}"
+        t = event_times(teamgail("train", *TRAIN, *extra, "--out", ref), train_events(ref), log)
+        spans[f"train {method} from config"] = t["exit"] - t["config"]
+        spans[f"train {method} from row"] = t["summary"] - t["row"]
+        refs[f"train {method}"] = metrics(ref)
+    for method in METHODS if "population" in parts else ():
+        ref = work / f"ref-pop-{method}"
+        t = event_times(population_command(method, ref), population_events(ref), log)
+        spans[f"population {method} from start"] = t["row"] - t["start"]
+        spans[f"population {method} from index"] = t["exit"] - t["index"]
+        spans[f"population {method} from row"] = t["summary"] - t["row"]
+        refs[f"population {method}"] = population_metrics(ref)
+    if "sweep" in parts:
+        (work / "soak.toml").write_text(SWEEP_SPEC)
+        ref = work / "ref-sweep"
+        t = event_times(sweep_command(work / "soak.toml", ref), {"config": lambda: any(ref.rglob("config.json"))}, log)
+        spans["sweep"] = t["exit"] - t["config"]
+        refs["sweep"] = sweep_metrics(ref / "soak")
+    if "demos" in parts:
+        cmd = teamgail("demos", *DEMOS, "--out", work / "ref.h5")
+        t = event_times(cmd, {"output": lambda: log.stat().st_size > 0}, log)
+        spans["demos"] = t["exit"] - t["output"]
+        refs["demos"] = load_demonstrations(work / "ref.h5")
+    return spans, refs
 
 
-def sweep_metrics(root: Path) -> dict[str, list[dict[str, str]]]:
-    """Every trial's metrics (timing columns aside), keyed by its run directory under ``root``."""
-    return {str(p.parent.relative_to(root)): metrics(p.parent) for p in sorted(root.rglob("metrics.csv"))}
-
-
-def sweep_trial(work: Path, i: int, delay: float, spec: Path, reference: dict[str, Any]) -> dict[str, Any]:
-    results = work / f"sweep-{i}"
-    cmd = teamgail("sweep", spec, "--workers", "2", "--results", results, "--no-progress")
-    killed = kill_after(cmd, lambda: any(results.rglob("config.json")), delay, work / "log.txt", group=True)
-    record: dict[str, Any] = {"trial": i, "delay": round(delay, 3), "killed": killed}
-    try:
-        landed = [run_files(d.parent) for d in sorted(results.rglob("trial.json"))]
-        record["landed"] = ", ".join(sorted(set(landed))) or "before any trial"
-        subprocess.run(cmd, check=True, capture_output=True, text=True)
-        record["identical"] = sweep_metrics(results / "soak") == reference
-    except Exception as err:
-        record["error"] = f"{type(err).__name__}: {getattr(err, 'stderr', None) or err}"
-    shutil.rmtree(results, ignore_errors=True)
-    return record
+def soak(work: Path, trials: dict[str, int], seed: int) -> dict[str, Any]:
+    """Every part's trials; the data soak.json stores."""
+    machine = {"cpus": os.cpu_count(), "load": os.getloadavg()[0], "date": datetime.date.today().isoformat()}
+    spans, refs = references(work, {p for p, n in trials.items() if n})
+    print("working life of the uninterrupted runs (s):", {k: round(v, 2) for k, v in spans.items()}, flush=True)
+    rng = random.Random(seed)
+    records: dict[str, list[dict[str, Any]]] = {p: [] for p in PARTS}
+    for i in range(trials.get("train", 0)):
+        method, anchor = list(METHODS)[i % 2], ("config", "row")[(i // 2) % 2]
+        delay = rng.uniform(0, spans[f"train {method} from {anchor}"])
+        records["train"].append(train_trial(work, i, method, anchor, delay, refs[f"train {method}"]))
+    for i in range(trials.get("population", 0)):
+        method, anchor = list(METHODS)[i % 2], ("start", "index", "row")[(i // 2) % 3]
+        delay = rng.uniform(0, spans[f"population {method} from {anchor}"])
+        records["population"].append(population_trial(work, i, method, anchor, delay, refs[f"population {method}"]))
+    for i in range(trials.get("sweep", 0)):
+        records["sweep"].append(sweep_trial(work, i, rng.uniform(0, spans["sweep"]), work / "soak.toml", refs["sweep"]))
+    for i in range(trials.get("demos", 0)):
+        records["demos"].append(demos_trial(work, i, rng.uniform(0, spans["demos"]), refs["demos"]))
+    for part, recs in records.items():
+        for r in recs:
+            print(part, r, flush=True)
+    spans = {k: round(v, 3) for k, v in spans.items()}
+    return {"machine": machine, "anchors": ANCHORS, "spans": spans, "parts": records}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--trials", type=int, default=20, help="kills of train and of demos, each")
+    parser.add_argument("--trials", default="20", help="kills per part: N for each, or e.g. train=10,population=20")
+    parser.add_argument("--parts", default=",".join(PARTS), help=f"comma-separated, of: {', '.join(PARTS)}")
     parser.add_argument("--seed", type=int, default=0, help="seed of the kill moments")
-    parser.add_argument("--work", type=Path, default=Path("/tmp/teamgail-soak"))
-    parser.add_argument("--parts", default="train,demos", help="comma-separated: train, demos, sweep")
+    parser.add_argument("--work", type=Path, default=Path("/tmp/teamgail-soak"), help="scratch directory (emptied)")
+    parser.add_argument("--json", type=Path, default=ROOT / "results" / "crash-soak" / "soak.json")
+    parser.add_argument("--page", type=Path, default=ROOT / "docs" / "reliability.md", help="page to fill")
+    parser.add_argument("--update", type=Path, metavar="PAGE", help="only rewrite PAGE's block from --json")
     args = parser.parse_args()
-    parts = set(args.parts.split(","))
-    work = args.work
-    shutil.rmtree(work, ignore_errors=True)
-    work.mkdir(parents=True)
-    rng = random.Random(args.seed)
-
-    durations, refs, log = {}, {}, work / "log.txt"
-    for method, extra in METHODS.items() if "train" in parts else ():
-        ref = work / f"ref-{method}"
-        cmd = teamgail("train", *TRAIN, *extra, "--out", ref)
-        t = event_times(cmd, train_events(ref), log)
-        durations[f"{method} from config"] = t["exit"] - t["config"]
-        durations[f"{method} from row"] = t["summary"] - t["row"]
-        refs[method] = metrics(ref)
-    if "demos" in parts:
-        cmd = teamgail("demos", *DEMOS, "--out", work / "ref.h5")
-        t = event_times(cmd, {"output": lambda: log.stat().st_size > 0}, log)
-        durations["demos"] = t["exit"] - t["output"]
-        ref_demos = load_demonstrations(work / "ref.h5")
-    if "sweep" in parts:
-        spec = work / "soak.toml"
-        spec.write_text(SWEEP_SPEC)
-        cmd = teamgail("sweep", spec, "--workers", "2", "--results", work / "ref-sweep", "--no-progress")
-        t = event_times(cmd, {"config": lambda: any((work / "ref-sweep").rglob("config.json"))}, log)
-        durations["sweep"] = t["exit"] - t["config"]
-        ref_sweep = sweep_metrics(work / "ref-sweep" / "soak")
-    print("working life of uninterrupted runs (s):", {k: round(v, 2) for k, v in durations.items()}, flush=True)
-
-    train_records: list[dict[str, Any]] = []
-    demos_records: list[dict[str, Any]] = []
-    sweep_records: list[dict[str, Any]] = []
-    for i in range(args.trials if "train" in parts else 0):
-        method, anchor = list(METHODS)[i % 2], ("config", "row")[(i // 2) % 2]
-        delay = rng.uniform(0, durations[f"{method} from {anchor}"])
-        rec = train_trial(work, i, method, anchor, delay, refs[method])
-        train_records.append(rec)
-        print("train", rec, flush=True)
-    for i in range(args.trials if "demos" in parts else 0):
-        rec = demos_trial(work, i, rng.uniform(0, durations["demos"]), ref_demos)
-        demos_records.append(rec)
-        print("demos", rec, flush=True)
-    for i in range(args.trials if "sweep" in parts else 0):
-        rec = sweep_trial(work, i, rng.uniform(0, durations["sweep"]), spec, ref_sweep)
-        sweep_records.append(rec)
-        print("sweep", rec, flush=True)
-
-    parts_records = {"train": train_records, "demos": demos_records, "sweep": sweep_records}
-    (work / "soak.json").write_text(json.dumps({"durations": durations, **parts_records}, indent=2))
-    for name, recs in parts_records.items():
-        if not recs:
-            continue
-        ok = sum(1 for r in recs if r.get("identical") and "error" not in r)
-        kills = sum(r["killed"] for r in recs)
-        print(
-            f"\n{name}: {kills}/{len(recs)} SIGKILLed while running, {ok}/{len(recs)} recovered with identical results"
-        )
-        for landed, n in sorted(Counter(r.get("landed", "?") for r in recs).items()):
-            print(f"  {n:3d} x kill landed {landed}")
-        for r in recs:
-            if "error" in r or not r.get("identical"):
-                print("  FAILED:", r)
+    if args.update is not None:
+        args.update.write_text(update_page(args.update.read_text(), json.loads(args.json.read_text())))
+        return
+    parts = args.parts.split(",")
+    trials = parse_trials(args.trials, parts)
+    shutil.rmtree(args.work, ignore_errors=True)
+    args.work.mkdir(parents=True)
+    niceness = os.nice(0)
+    command = (f"nice -n {niceness} " if niceness else "") + ".venv/bin/python experiments/crash_soak.py "
+    command += shlex.join(sys.argv[1:])
+    data = {"command": command, **soak(args.work, trials, args.seed)}
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(json.dumps(data, indent=1) + "\n")
+    args.page.write_text(update_page(args.page.read_text(), data))
+    print(update_page(f"<!-- {'soak'} -->\n<!-- /soak -->", data))
 
 
 if __name__ == "__main__":
