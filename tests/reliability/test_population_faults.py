@@ -1,10 +1,12 @@
-"""A real numerical fault in one population member: it stops alone, its last good checkpoint stays, the others go on.
+"""Populations under faults: a NaN member stops alone keeping its checkpoint; a kill at the start; leftover temporaries.
 
 One member of a two-member ``train --seeds`` population gets NaN rewards in iteration 2 (they reach
 its losses and, through the batched PPO step, its parameters). That member must stop with its
 iteration-1 checkpoint byte for byte, the other must finish exactly as in an uninterrupted
 population (the NaN does not cross members inside the batched step), and resuming the population
-once the fault is gone must finish the stopped member exactly as the uninterrupted one.
+once the fault is gone must finish the stopped member exactly as the uninterrupted one. A population
+killed while writing its members' configs (nothing trained yet) starts again with the same command,
+and its resume deletes the temporaries of killed writes, as a single run's does.
 """
 
 from __future__ import annotations
@@ -74,7 +76,7 @@ class _Killed(BaseException):
     """Stands for a SIGKILL: nothing after it runs, no handler sees it."""
 
 
-def test_a_population_killed_while_writing_its_members_configs_starts_again(
+def test_a_population_killed_as_it_starts_starts_again_and_a_resume_leaves_no_temporaries(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     real_write = pop.write_text
@@ -98,3 +100,7 @@ def test_a_population_killed_while_writing_its_members_configs_starts_again(
     assert not list(out.rglob(".*.tmp"))
     # Once a member has trained, the same command refuses as before: the population is resumed, not replaced.
     assert_one_line_error(run_cli("train", *flags), "already holds a run")
+    # A resume deletes what killed writes left, also of files it does not write again (best.pt is kept as it is).
+    (out / "seed-0" / ".best.pt.k1l13d0a.tmp").write_bytes(b"half a checkpoint")
+    assert run_cli("train", "--resume", out, "--no-progress").rc == 0
+    assert not list(out.rglob(".*.tmp"))

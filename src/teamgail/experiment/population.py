@@ -33,7 +33,7 @@ from teamgail.experiment.health import NumericalError
 from teamgail.experiment.lock import run_lock
 from teamgail.experiment.preflight import check_fresh_run
 from teamgail.experiment.recorder import RunRecorder
-from teamgail.experiment.run import make_run_dir, setup_run
+from teamgail.experiment.run import make_run_dir, remove_stale_temporaries, setup_run
 from teamgail.progress import progress_bar
 
 INDEX = "population.json"
@@ -186,6 +186,7 @@ def resume_population(
             if not (d / "config.json").exists():
                 raise TeamGailError(f"member {d} holds no run (no config.json); start the population anew.")
             locks.enter_context(run_lock(d))
+            remove_stale_temporaries(d)  # as a single run's resume does: a file not written again keeps none
             cfg = resolve(load_config(d / "config.json"))
             cfgs.append(dataclasses.replace(cfg, compile=cfg.compile if compile is None else compile))
             states.append(load_checkpoint(d / "checkpoint.pt") if (d / "checkpoint.pt").exists() else None)

@@ -109,7 +109,7 @@ def resume(
             raise TeamGailError(
                 f"{run_dir} holds no run (no config.json); start it with `teamgail train --out {run_dir}`."
             )
-        _remove_stale_temporaries(run_dir)
+        remove_stale_temporaries(run_dir)
         saved = load_config(run_dir / "config.json")
         cfg = resolve(saved)
         if compile is not None:
@@ -195,7 +195,7 @@ def make_run_dir(run_dir: Path) -> None:
         raise TeamGailError(f"run directory {run_dir} is not writable.")
 
 
-def _remove_stale_temporaries(run_dir: Path) -> None:
+def remove_stale_temporaries(run_dir: Path) -> None:
     """Delete the hidden ``.NAME.*.tmp`` files of atomic writes that a killed process never renamed."""
     for tmp in run_dir.glob(".*.tmp"):
         tmp.unlink(missing_ok=True)
