@@ -114,21 +114,23 @@ def soak(work: Path, trials: dict[str, int], seed: int) -> dict[str, Any]:
     print("working life of the uninterrupted runs (s):", {k: round(v, 2) for k, v in spans.items()}, flush=True)
     rng = random.Random(seed)
     records: dict[str, list[dict[str, Any]]] = {p: [] for p in PARTS}
+
+    def keep(part: str, record: dict[str, Any]) -> None:
+        records[part].append(record)
+        print(part, record, flush=True)
+
     for i in range(trials.get("train", 0)):
         method, anchor = list(METHODS)[i % 2], ("config", "row")[(i // 2) % 2]
         delay = rng.uniform(0, spans[f"train {method} from {anchor}"])
-        records["train"].append(train_trial(work, i, method, anchor, delay, refs[f"train {method}"]))
+        keep("train", train_trial(work, i, method, anchor, delay, refs[f"train {method}"]))
     for i in range(trials.get("population", 0)):
         method, anchor = list(METHODS)[i % 2], ("start", "index", "row")[(i // 2) % 3]
         delay = rng.uniform(0, spans[f"population {method} from {anchor}"])
-        records["population"].append(population_trial(work, i, method, anchor, delay, refs[f"population {method}"]))
+        keep("population", population_trial(work, i, method, anchor, delay, refs[f"population {method}"]))
     for i in range(trials.get("sweep", 0)):
-        records["sweep"].append(sweep_trial(work, i, rng.uniform(0, spans["sweep"]), work / "soak.toml", refs["sweep"]))
+        keep("sweep", sweep_trial(work, i, rng.uniform(0, spans["sweep"]), work / "soak.toml", refs["sweep"]))
     for i in range(trials.get("demos", 0)):
-        records["demos"].append(demos_trial(work, i, rng.uniform(0, spans["demos"]), refs["demos"]))
-    for part, recs in records.items():
-        for r in recs:
-            print(part, r, flush=True)
+        keep("demos", demos_trial(work, i, rng.uniform(0, spans["demos"]), refs["demos"]))
     spans = {k: round(v, 3) for k, v in spans.items()}
     return {"machine": machine, "anchors": ANCHORS, "spans": spans, "parts": records}
 
