@@ -49,18 +49,21 @@ from soak.groups import (
     population_metrics,
     population_trial,
     sweep_command,
+    sweep_events,
     sweep_metrics,
     sweep_trial,
 )
 from soak.kill import event_times, teamgail
 from soak.report import PARTS, update_page
-from soak.single import DEMOS, METHODS, TRAIN, demos_trial, train_events, train_trial
+from soak.single import DEMOS, ITERATIONS, METHODS, TRAIN, demos_trial, train_events, train_trial
 from teamgail.data.dataset import load_demonstrations
 
 ROOT = Path(__file__).resolve().parents[1]
 ANCHORS = (
-    "config.json or the first metrics row (train), the launch, population.json or a member's first row "
-    "(train --seeds), the first config.json (sweep), the first progress output (demos)"
+    "config.json or the first metrics row (train); the launch, population.json, or a member's K-th "
+    "metrics row with K random and the moment within one iteration's time (train --seeds); the first "
+    "config.json or some trial's K-th row (sweep); the first progress output (demos). A moment drawn past "
+    "the end of a run (the load fell) is no kill, and the next moments are drawn over the shorter life seen"
 )
 
 
@@ -89,15 +92,16 @@ def references(work: Path, parts: set[str]) -> tuple[dict[str, float], dict[str,
     for method in METHODS if "population" in parts else ():
         ref = work / f"ref-pop-{method}"
         t = event_times(population_command(method, ref), population_events(ref), log)
-        spans[f"population {method} from start"] = t["row"] - t["start"]
-        spans[f"population {method} from index"] = t["exit"] - t["index"]
-        spans[f"population {method} from row"] = t["summary"] - t["row"]
+        spans[f"population {method} from start"] = t["index"] - t["start"]
+        spans[f"population {method} from setup"] = t["row"] - t["index"]
+        spans[f"population {method} per iteration"] = (t["summary"] - t["row"]) / (ITERATIONS - 1)
         refs[f"population {method}"] = population_metrics(ref)
     if "sweep" in parts:
         (work / "soak.toml").write_text(SWEEP_SPEC)
         ref = work / "ref-sweep"
-        t = event_times(sweep_command(work / "soak.toml", ref), {"config": lambda: any(ref.rglob("config.json"))}, log)
-        spans["sweep"] = t["exit"] - t["config"]
+        t = event_times(sweep_command(work / "soak.toml", ref), sweep_events(ref), log)
+        spans["sweep from config"] = t["row"] - t["config"]
+        spans["sweep per iteration"] = (t["summary"] - t["row"]) / (ITERATIONS - 1)
         refs["sweep"] = sweep_metrics(ref / "soak")
     if "demos" in parts:
         cmd = teamgail("demos", *DEMOS, "--out", work / "ref.h5")
@@ -113,25 +117,39 @@ def soak(work: Path, trials: dict[str, int], seed: int) -> dict[str, Any]:
     spans, refs = references(work, {p for p, n in trials.items() if n})
     print("working life of the uninterrupted runs (s):", {k: round(v, 2) for k, v in spans.items()}, flush=True)
     rng = random.Random(seed)
+    measured = dict(spans)
     records: dict[str, list[dict[str, Any]]] = {p: [] for p in PARTS}
 
-    def keep(part: str, record: dict[str, Any]) -> None:
+    def keep(part: str, record: dict[str, Any], span: str) -> None:
         records[part].append(record)
         print(part, record, flush=True)
+        if not record["killed"] and "per iteration" not in span:
+            # It ended before the kill: its working life is shorter now (a lighter load), and the next
+            # moments are drawn over what was seen, so that kills stay inside the work.
+            spans[span] = record["elapsed"]
+
+    def loop_anchor(prefix: str) -> tuple[str, str]:
+        """A kill within the training loop: after the K-th metrics row, within one iteration's time."""
+        return f"row {rng.randint(1, ITERATIONS - 1)}", f"{prefix} per iteration"
 
     for i in range(trials.get("train", 0)):
         method, anchor = list(METHODS)[i % 2], ("config", "row")[(i // 2) % 2]
-        delay = rng.uniform(0, spans[f"train {method} from {anchor}"])
-        keep("train", train_trial(work, i, method, anchor, delay, refs[f"train {method}"]))
+        span = f"train {method} from {anchor}"
+        keep("train", train_trial(work, i, method, anchor, rng.uniform(0, spans[span]), refs[f"train {method}"]), span)
     for i in range(trials.get("population", 0)):
-        method, anchor = list(METHODS)[i % 2], ("start", "index", "row")[(i // 2) % 3]
-        delay = rng.uniform(0, spans[f"population {method} from {anchor}"])
-        keep("population", population_trial(work, i, method, anchor, delay, refs[f"population {method}"]))
+        method, anchor = list(METHODS)[i % 2], ("start", "setup", "row", "row")[(i // 2) % 4]
+        anchor, span = (
+            loop_anchor(f"population {method}") if anchor == "row" else (anchor, f"population {method} from {anchor}")
+        )
+        rec = population_trial(work, i, method, anchor, rng.uniform(0, spans[span]), refs[f"population {method}"])
+        keep("population", rec, span)
     for i in range(trials.get("sweep", 0)):
-        keep("sweep", sweep_trial(work, i, rng.uniform(0, spans["sweep"]), work / "soak.toml", refs["sweep"]))
+        anchor, span = loop_anchor("sweep") if i % 2 else ("config", "sweep from config")
+        rec = sweep_trial(work, i, anchor, rng.uniform(0, spans[span]), work / "soak.toml", refs["sweep"])
+        keep("sweep", rec, span)
     for i in range(trials.get("demos", 0)):
-        keep("demos", demos_trial(work, i, rng.uniform(0, spans["demos"]), refs["demos"]))
-    spans = {k: round(v, 3) for k, v in spans.items()}
+        keep("demos", demos_trial(work, i, rng.uniform(0, spans["demos"]), refs["demos"]), "demos")
+    spans = {k: round(v, 3) for k, v in measured.items()}
     return {"machine": machine, "anchors": ANCHORS, "spans": spans, "parts": records}
 
 

@@ -38,22 +38,25 @@ def event_times(cmd: list[str], events: dict[str, Callable[[], bool]], log: Path
     return {**seen, "exit": time.perf_counter()}
 
 
-def kill_after(cmd: list[str], ready: Callable[[], bool], delay: float, log: Path, group: bool = False) -> bool:
+def kill_after(
+    cmd: list[str], ready: Callable[[], bool], delay: float, log: Path, group: bool = False
+) -> tuple[bool, float]:
     """Start ``cmd``, SIGKILL it (``group``: its whole process group) ``delay`` s after ``ready()``.
 
-    True when it was still running (a real kill)."""
+    Whether it was still running (a real kill), and the seconds from ``ready()`` to the kill or to its exit."""
     proc = _start(cmd, log, group)
     _wait_for(proc, ready)
+    t0 = time.perf_counter()
     try:
         proc.wait(timeout=delay)
-        return False
+        return False, time.perf_counter() - t0
     except subprocess.TimeoutExpired:
         if group:  # the driver and its pool workers at once, as an OOM kill of the session would
             os.killpg(proc.pid, signal.SIGKILL)
         else:
             proc.send_signal(signal.SIGKILL)
         proc.wait()
-        return True
+        return True, time.perf_counter() - t0
 
 
 def rerun(cmd: list[str]) -> None:

@@ -12,7 +12,8 @@ from soak.checks import after_recovery, metrics, run_files, stray_temporaries
 from soak.kill import kill_after, rerun, teamgail
 from teamgail.data.dataset import Demonstrations, load_demonstrations
 
-TRAIN = ["--env", "pp-5x5", "--iterations", "6", "--num-envs", "16", "--ppo.rollout-steps", "256"]
+ITERATIONS = 6
+TRAIN = ["--env", "pp-5x5", "--iterations", str(ITERATIONS), "--num-envs", "16", "--ppo.rollout-steps", "256"]
 TRAIN += ["--ppo.epochs", "1", "--eval-every", "2", "--eval-episodes", "10", "--checkpoint-every", "2", "--no-progress"]
 METHODS = {"rl": [], "ours": ["--method", "ours", "--imitation.demo-steps", "1000"]}
 """rl, and ours, which generates its demos inside the run directory, so that write is in the window too."""
@@ -33,9 +34,9 @@ def train_trial(work: Path, i: int, method: str, anchor: str, delay: float, refe
     """Kill ``train`` ``delay`` s after ``anchor``; check its files; resume (or restart before config.json); compare."""
     run_dir = work / f"train-{i}"
     cmd = teamgail("train", *TRAIN, *METHODS[method], "--out", run_dir)
-    killed = kill_after(cmd, train_events(run_dir)[anchor], delay, work / "log.txt")
+    killed, elapsed = kill_after(cmd, train_events(run_dir)[anchor], delay, work / "log.txt")
     record: dict[str, Any] = {"trial": i, "method": method, "anchor": anchor, "delay": round(delay, 3)}
-    record["killed"] = killed
+    record.update(killed=killed, elapsed=round(elapsed, 3))
     try:
         record["landed"] = run_files(run_dir)
         fresh = not (run_dir / "config.json").exists()
@@ -53,8 +54,8 @@ def demos_trial(work: Path, i: int, delay: float, reference: Demonstrations) -> 
     out = work / f"demos-{i}.h5"
     cmd = teamgail("demos", *DEMOS, "--out", out)
     log = work / "log.txt"
-    killed = kill_after(cmd, lambda: log.stat().st_size > 0, delay, log)
-    record: dict[str, Any] = {"trial": i, "delay": round(delay, 3), "killed": killed}
+    killed, elapsed = kill_after(cmd, lambda: log.stat().st_size > 0, delay, log)
+    record: dict[str, Any] = {"trial": i, "delay": round(delay, 3), "killed": killed, "elapsed": round(elapsed, 3)}
     try:
         if out.exists():
             load_demonstrations(out)
