@@ -12,7 +12,7 @@ ROOT = Path(__file__).resolve().parents[2]
 SOURCES = Sources(ROOT / "results", ROOT / "experiments" / "report.toml", ROOT / "experiments" / "claims.toml")
 
 # Pages other engineers are rewriting; they join this check once they are done.
-ELSEWHERE = {"reliability.md", "play.md", "channel.md", "testing.md"}
+ELSEWHERE = {"channel.md", "testing.md"}
 LOGBOOK = re.compile(r"\b(sessions?|issues?) #?\d+|\bissue-\d|\bsessions \d+[–-]\d+", re.IGNORECASE)
 DATE = re.compile(r"\b20\d\d-\d\d-\d\d\b(?!T)")  # a dated entry; an ISO timestamp example (…T12:00) is a format
 
