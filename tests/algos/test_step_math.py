@@ -1,0 +1,140 @@
+"""The population step's written-out clip and Adam on stacked [K, ...] tensors against torch's own, member by member.
+
+``clip_and_adam`` must equal ``nn.utils.clip_grad_norm_`` (over every gradient, frozen parameters
+included) followed by ``torch.optim.Adam`` at each member's own rate, skip inactive members without
+touching their state, and count Adam's steps per member; the whole step must do so with a frozen
+part of the module.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import pytest
+import torch
+from torch import nn
+
+from teamgail.algos import step as step_mod
+from teamgail.algos.step import PopulationStep, clip_and_adam, member_slice, stack_members
+
+SHAPES = [(4, 3), (3,), (2,)]
+"""Three parameters; the last is frozen (its gradient counts in the norm, it is never updated)."""
+BETAS, EPS, MAX_NORM = (0.8, 0.95), 1e-3, 1.0
+"""Unusual betas and a large ε, so swapping β1/β2 or moving ε inside the root changes the numbers."""
+
+
+def _grads(gen: torch.Generator, scales: list[float]) -> list[torch.Tensor]:
+    """Per parameter a [K, ...] gradient; member k's scaled by ``scales[k]`` (some under the clip, some over)."""
+    s = torch.tensor(scales)
+    return [torch.randn(len(scales), *shape, generator=gen) * s.reshape(-1, *[1] * len(shape)) for shape in SHAPES]
+
+
+def test_clip_and_adam_equals_clip_grad_norm_and_torch_adam_per_member() -> None:
+    gen = torch.Generator().manual_seed(0)
+    k_members, rates = 3, torch.tensor([1e-2, 3e-2, 5e-3])
+    start = [torch.randn(k_members, *shape, generator=gen) for shape in SHAPES]
+    params = [p.clone() for p in start[:2]]  # the held (trainable) ones
+    state = [[torch.zeros_like(p) for p in params], [torch.zeros_like(p) for p in params]]
+    state.append([torch.zeros(k_members) for _ in params])
+    refs = [[nn.Parameter(p[k].clone()) for p in start] for k in range(k_members)]
+    ref_opts = [torch.optim.Adam(r[:2], lr=float(rates[k]), betas=BETAS, eps=EPS) for k, r in enumerate(refs)]
+    hyper = {"betas": BETAS, "eps": EPS, "max_grad_norm": MAX_NORM}
+    masks = [[True, True, True], [True, False, True], [False, True, True], [True, True, False]]
+    for active in masks:
+        grads = _grads(gen, [0.05, 3.0, 0.3])  # member 1's norm is over the clip, the others under it
+        norms = clip_and_adam(params, grads[:2], state, rates, torch.tensor(active), hyper, all_grads=grads)
+        for k in range(k_members):
+            want = torch.linalg.vector_norm(torch.cat([g[k].flatten() for g in grads]))
+            assert float(norms[k]) == pytest.approx(float(want), rel=1e-5)
+            if not active[k]:
+                continue
+            for p, g in zip(refs[k], grads):
+                p.grad = g[k].clone()
+            assert float(nn.utils.clip_grad_norm_(refs[k], MAX_NORM)) == pytest.approx(float(want), rel=1e-5)
+            ref_opts[k].step()
+    for k in range(k_members):
+        n_steps = sum(m[k] for m in masks)
+        for i in range(2):
+            torch.testing.assert_close(params[i][k], refs[k][i].detach(), rtol=1e-5, atol=1e-7)
+            ref_state = ref_opts[k].state[refs[k][i]]
+            torch.testing.assert_close(state[0][i][k], ref_state["exp_avg"], rtol=1e-5, atol=1e-8)
+            torch.testing.assert_close(state[1][i][k], ref_state["exp_avg_sq"], rtol=1e-5, atol=1e-10)
+            assert float(state[2][i][k]) == float(ref_state["step"]) == n_steps
+        assert not ref_opts[k].state.get(refs[k][2])  # the frozen parameter has no Adam state
+
+
+def test_an_all_inactive_step_changes_nothing() -> None:
+    gen = torch.Generator().manual_seed(1)
+    params = [torch.randn(2, *s, generator=gen) for s in SHAPES]
+    state = [[torch.rand_like(p) for p in params], [torch.rand_like(p) for p in params], [torch.full((2,), 4.0)] * 3]
+    before = copy.deepcopy((params, state))
+    hyper = {"betas": BETAS, "eps": EPS, "max_grad_norm": MAX_NORM}
+    clip_and_adam(params, _grads(gen, [1.0, 1.0]), state, torch.tensor([0.1, 0.1]), torch.zeros(2, dtype=torch.bool), hyper)
+    assert all(torch.equal(a, b) for a, b in zip(params, before[0]))
+    assert all(torch.equal(a, b) for xs, ys in zip(state, before[1]) for a, b in zip(xs, ys))
+
+
+class _TwoLayers(nn.Module):
+    def __init__(self) -> None:
+        super().__init__()
+        self.body = nn.Linear(4, 6)
+        self.head = nn.Linear(6, 2)
+
+    def forward(self, x: torch.Tensor, y: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        loss = (self.head(torch.tanh(self.body(x))) - y).pow(2).mean()
+        return loss, {"loss": loss.detach()}
+
+
+@pytest.mark.parametrize("compiled", [False, True])
+def test_a_frozen_part_counts_in_the_clip_but_is_never_updated(compiled: bool, monkeypatch: pytest.MonkeyPatch) -> None:
+    if compiled:
+        monkeypatch.setattr(step_mod, "maybe_compile", lambda fn, enabled: fn)
+    torch.manual_seed(2)
+    models = [_TwoLayers() for _ in range(2)]
+    refs = copy.deepcopy(models)
+    rates = [2e-2, 5e-3]
+    opts = [torch.optim.Adam(m.head.parameters(), lr=lr, betas=BETAS, eps=EPS) for m, lr in zip(models, rates)]
+    ref_opts = [torch.optim.Adam(m.head.parameters(), lr=lr, betas=BETAS, eps=EPS) for m, lr in zip(refs, rates)]
+    step = PopulationStep(models, opts, 0.3, compile=compiled)
+    frozen = [m.body.weight.detach().clone() for m in models]
+    gen = torch.Generator().manual_seed(3)
+    for active in ([True, True], [False, True], [True, True]):
+        data = [(torch.randn(8, 4, generator=gen) * 3, torch.randn(8, 2, generator=gen)) for _ in models]
+        step.begin()
+        stats = step(*stack_members(data), active=torch.tensor(active))
+        step.end()
+        for k, (ref, opt) in enumerate(zip(refs, ref_opts)):
+            if not active[k]:
+                continue
+            ref.zero_grad()  # the frozen body's gradient too (the optimiser holds only the head)
+            ref(*data[k])[0].backward()
+            norm = nn.utils.clip_grad_norm_(ref.parameters(), 0.3)  # the body's gradient is in the norm
+            opt.step()
+            assert float(stats["grad_norm"][k]) == pytest.approx(float(norm), rel=1e-5)
+            assert float(member_slice(stats, k)["loss"]) == pytest.approx(float(stats["loss"][k]))
+    for m, ref, f in zip(models, refs, frozen):
+        assert torch.equal(m.body.weight, f)
+        for p, q in zip(m.head.parameters(), ref.head.parameters()):
+            torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-7)
+    for opt, ref_opt, m, ref in zip(opts, ref_opts, models, refs):
+        for p, q in zip(m.head.parameters(), ref.head.parameters()):
+            assert float(opt.state[p]["step"]) == float(ref_opt.state[q]["step"])
+            torch.testing.assert_close(opt.state[p]["exp_avg_sq"], ref_opt.state[q]["exp_avg_sq"], rtol=1e-5, atol=1e-10)
+
+
+@pytest.mark.parametrize("compiled", [False, True])
+def test_identical_members_take_identical_steps(compiled: bool, monkeypatch: pytest.MonkeyPatch) -> None:
+    if compiled:
+        monkeypatch.setattr(step_mod, "maybe_compile", lambda fn, enabled: fn)
+    torch.manual_seed(4)
+    first = _TwoLayers()
+    models = [first, copy.deepcopy(first)]
+    opts = [torch.optim.Adam(m.parameters(), lr=1e-2) for m in models]
+    step = PopulationStep(models, opts, 1.0, compile=compiled)
+    x, y = torch.randn(8, 4), torch.randn(8, 2)
+    for _ in range(2):
+        step.begin()
+        stats = step(*stack_members([(x, y), (x, y)]))
+        step.end()
+        assert torch.equal(stats["grad_norm"][0], stats["grad_norm"][1])
+    assert all(torch.equal(p, q) for p, q in zip(*(m.parameters() for m in models)))

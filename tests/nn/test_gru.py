@@ -1,0 +1,64 @@
+"""The policy's written-out GRU step equals ``torch.nn.GRUCell`` with the same weights, alone and inside the policy."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from teamgail.nn import policy as policy_mod
+from teamgail.nn.policy import MASK_FILL, TeamPolicy
+from teamgail.spaces import AgentClass, TeamSpec
+
+SPEC = TeamSpec("t", (AgentClass("a", 2, 3, None, extra_obs=2), AgentClass("b", 1, 5, None)), 5, 20)
+
+
+def _randomise(module: torch.nn.Module, seed: int) -> None:
+    """Every parameter (biases included) drawn at random, so a term dropped anywhere changes the output."""
+    gen = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for p in module.parameters():
+            p.copy_(torch.randn(p.shape, generator=gen) * 0.7)
+
+
+@pytest.mark.parametrize("lead", [(5,), (4, 3), (2, 3, 2)])
+def test_written_out_step_equals_gru_cell(lead: tuple[int, ...]) -> None:
+    net = policy_mod._ClassNet(obs_dim=4, hidden=6, message_dim=None, head_in=6, n_actions=3)
+    _randomise(net, 0)
+    gen = torch.Generator().manual_seed(1)
+    x, h = torch.randn(*lead, 6, generator=gen), torch.randn(*lead, 6, generator=gen)
+    got = policy_mod._recur(net, x, h)
+    want = net.gru(x.reshape(-1, 6), h.reshape(-1, 6)).reshape(*lead, 6)
+    torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-6)
+    gi = policy_mod._gates_in(net, x)
+    torch.testing.assert_close(policy_mod._recur_gates(net, gi, h), want, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("share", [True, False])
+@pytest.mark.parametrize("message_dim", [None, 2])
+def test_policy_step_agent_by_agent(share: bool, message_dim: int | None) -> None:
+    """h_i = GRUCell(ReLU(W_enc o_i), h_i·(1 - reset)), m_i = h_i or P h_i, logits_i = W_head [h_i, m_j≠i]."""
+    policy = TeamPolicy(SPEC, hidden=6, comm="concat", message_dim=message_dim, share_within_class=share)
+    _randomise(policy, 2)
+    gen = torch.Generator().manual_seed(3)
+    batch = 4
+    obs = {c.name: torch.randn(batch, c.count, c.obs_dim, generator=gen) for c in SPEC.classes}
+    h = torch.randn(batch, 3, 6, generator=gen)
+    reset = torch.tensor([False, True, False, True])
+    out = policy.step(obs, h, reset)
+    nets, o_of = [], []
+    for c in SPEC.classes:
+        for k in range(c.count):
+            nets.append(policy.groups[c.name].sets[0 if share else k])
+            o_of.append(obs[c.name][:, k])
+    h_in = h * (~reset).float()[:, None, None]
+    want_h = torch.stack([n.gru(torch.relu(n.enc(o)), h_in[:, i]) for i, (n, o) in enumerate(zip(nets, o_of))], 1)
+    torch.testing.assert_close(out.h, want_h, rtol=1e-5, atol=1e-6)
+    want_m = torch.stack([want_h[:, i] if n.proj is None else n.proj(want_h[:, i]) for i, n in enumerate(nets)], 1)
+    torch.testing.assert_close(out.messages, want_m, rtol=1e-5, atol=1e-6)
+    n_actions = [3, 3, 5]
+    for i, n in enumerate(nets):
+        z = torch.cat([want_h[:, i], *[want_m[:, j] for j in range(3) if j != i]], -1)
+        logits = n.head(z)
+        torch.testing.assert_close(out.logits[:, i, : n_actions[i]], logits, rtol=1e-5, atol=1e-5)
+        assert torch.all(out.logits[:, i, n_actions[i] :] == MASK_FILL)
+    torch.testing.assert_close(out.h[reset], policy.step(obs, torch.zeros_like(h), reset).h[reset])
