@@ -7,7 +7,7 @@ TORCH_SPEC ?= torch==2.13.0
 STAMP := $(VENV)/.installed
 LINTED := src tests bench experiments examples
 
-.PHONY: run test lint format bench clean
+.PHONY: run test lint format bench mutation clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -35,6 +35,10 @@ format: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python bench/env_throughput.py
+
+# Mutation testing of the maths modules (not part of `make test`); writes tests/mutation/result.json and docs/testing.md.
+mutation: $(STAMP)
+	nice -n 5 $(BIN)/python tests/mutation/run.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info src/*.egg-info

@@ -9,6 +9,7 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
+from teamgail.experiment.replay import evaluate_run
 from teamgail.experts.registry import table2_verdict
 from teamgail.showcase import QUICKSTART_ENV, run_quickstart
 
@@ -27,7 +28,20 @@ def test_quickstart_writes_the_report_its_figures_and_resumes(
     assert verdict in first and verdict in text and "Table 2" in verdict
     for row in ("| learned team (ours) |", "| expert heuristic |", "| random team |", "| thesis Table 2 expert |"):
         assert row in text
-    assert "| 12 |" in text  # the episode counts of the evaluations
+    # Each row is its team's recorded evaluation, and the learned team's record is what evaluating the
+    # saved run again on the same episodes gives.
+    stages = json.loads((out / "quickstart.json").read_text())["stages"]
+    records = {
+        "learned team (ours)": stages["learned"]["result"],
+        "expert heuristic": stages["expert"]["result"]["expert"],
+        "random team": stages["expert"]["result"]["random"],
+    }
+    for name, record in records.items():
+        n, success = np.array(record["lengths"]), np.mean(record["success"])
+        assert n.size == 12
+        assert f"| {name} | {n.mean():.2f} ± {n.std():.2f} | {success:.1%} | 12 |" in text, name
+    again = evaluate_run(out / "run-ours", 12, 3)  # the quickstart evaluates with seed + 3
+    assert again.lengths.tolist() == records["learned team (ours)"]["lengths"]
     for name in ("learning-curve.png", f"learned-{QUICKSTART_ENV}.gif", f"expert-{QUICKSTART_ENV}.gif"):
         assert f"({name})" in text and (out / name).stat().st_size > 0
     frames = iio.imread(out / f"learned-{QUICKSTART_ENV}.gif", index=None)

@@ -76,7 +76,9 @@ def random_buffer(policy: TeamPolicy, seed: int, t_len: int = 8, n_env: int = 2,
                 steps = slice(kk * seg, (kk + 1) * seg)
                 o = {c: v[steps, e : e + 1] for c, v in obs.items()}
                 out = policy.unroll(o, h_seg[kk, e : e + 1], starts[steps, e : e + 1])
-                logp[steps, e] = F.log_softmax(out.logits, -1).gather(-1, actions[steps, e : e + 1, :, None])[:, 0, :, 0]
+                logp[steps, e] = F.log_softmax(out.logits, -1).gather(-1, actions[steps, e : e + 1, :, None])[
+                    :, 0, :, 0
+                ]
     noisy = logp + 0.3 * torch.randn(t_len, n_env, n, generator=gen)
     return RolloutBuffer(**{**buf.__dict__, "logp": noisy})
 
@@ -136,7 +138,10 @@ def reference_loss(policy: TeamPolicy, critic: CentralCritic, mb: Minibatch, cfg
     flat = a.reshape(-1, a.shape[-1])  # per agent: over all L·B steps of the minibatch
     a = (a - flat.mean(0)) / (flat.std(0, unbiased=True) + 1e-8)
     eps = cfg.clip
-    surrogate = torch.where(a >= 0, torch.minimum(ratio, torch.tensor(1 + eps)), torch.maximum(ratio, torch.tensor(1 - eps))) * a
+    surrogate = (
+        torch.where(a >= 0, torch.minimum(ratio, torch.tensor(1 + eps)), torch.maximum(ratio, torch.tensor(1 - eps)))
+        * a
+    )
     policy_loss = -surrogate.mean()
     value_loss = ((critic(mb.obs, mb.actions) - mb.returns) ** 2).mean()
     entropy = -(logp_all.exp() * logp_all).sum(-1).mean()

@@ -16,6 +16,7 @@ from ppo_helpers import SPEC, gather_minibatch, models, naive_gae, random_buffer
 from torch import nn
 
 from teamgail.algos import ppo as ppo_mod
+from teamgail.algos.returns import gae
 from teamgail.algos.ppo import (
     Minibatch,
     PPOConfig,
@@ -53,6 +54,12 @@ def test_defaults_are_the_thesis_hyperparameters() -> None:
     # The project's own documented choices (not in the table): PPO's usual value weight, Adam ε, reward scaling.
     assert (cfg.value_coef, cfg.adam_eps, cfg.normalize_rewards, cfg.target_kl) == (0.5, 1e-5, True, None)
     assert PPOConfig(segments_per_minibatch=32).batch_segments == 32
+    # GAE's own defaults are the same γ and λ.
+    gen = torch.Generator().manual_seed(0)
+    r, v, nv = (torch.randn(5, 2, 3, generator=gen) for _ in range(3))
+    term, trunc = torch.rand(5, 2, generator=gen) < 0.3, torch.rand(5, 2, generator=gen) < 0.3
+    for got, want in zip(gae(r, v, nv, term, trunc), gae(r, v, nv, term, trunc, 0.99, 0.5)):
+        assert torch.equal(got, want)
 
 
 def _with_ratios(mb: Minibatch, policy, ratios: torch.Tensor, adv: torch.Tensor) -> Minibatch:
@@ -146,13 +153,19 @@ def test_entropy_term_and_stat() -> None:
     logp = torch.log_softmax(out.logits, -1)
     ent_grad = torch.autograd.grad(-(logp.exp() * logp).sum(-1).mean(), params, allow_unused=True)
     for a, b, e in zip(with_bonus, without, ent_grad):
-        torch.testing.assert_close(a - b, -CFG.entropy_coef * (torch.zeros_like(a) if e is None else e), atol=1e-7, rtol=1e-4)
+        torch.testing.assert_close(
+            a - b, -CFG.entropy_coef * (torch.zeros_like(a) if e is None else e), atol=1e-7, rtol=1e-4
+        )
 
 
 def test_normalize_per_agent_standardises_each_agent_over_the_minibatch() -> None:
     gen = torch.Generator().manual_seed(0)
     for shape in [(2, 3, 4), (8, 2, 3), (1, 5, 2), (5, 1, 2)]:  # L < B, L > B and either of them 1
-        adv = torch.randn(shape, generator=gen, dtype=torch.float64) * torch.tensor([1.0, 100.0, 0.01, 3.0][: shape[2]], dtype=torch.float64) + 7.0
+        adv = (
+            torch.randn(shape, generator=gen, dtype=torch.float64)
+            * torch.tensor([1.0, 100.0, 0.01, 3.0][: shape[2]], dtype=torch.float64)
+            + 7.0
+        )
         got = normalize_per_agent(adv)
         torch.testing.assert_close(got, _normalised(adv).double(), rtol=1e-6, atol=1e-6)
         flat = got.reshape(-1, shape[2])

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import itertools
 
 import pytest
 import torch
@@ -83,7 +84,7 @@ def test_advantages_are_recomputed_with_the_current_critic_every_epoch(monkeypat
     cfg = dataclasses.replace(CFG, epochs=3)
     _update([member], [buf], [3], cfg, False)
     assert len(seen) == cfg.epochs
-    assert all(not torch.equal(a[0], b[0]) for a, b in zip(seen, seen[1:]))  # the critic moved in between
+    assert all(not torch.equal(a[0], b[0]) for a, b in itertools.pairwise(seen))  # the critic moved in between
 
 
 def test_two_identical_updates_are_identical(compiled: bool) -> None:

@@ -69,7 +69,9 @@ def test_an_all_inactive_step_changes_nothing() -> None:
     state = [[torch.rand_like(p) for p in params], [torch.rand_like(p) for p in params], [torch.full((2,), 4.0)] * 3]
     before = copy.deepcopy((params, state))
     hyper = {"betas": BETAS, "eps": EPS, "max_grad_norm": MAX_NORM}
-    clip_and_adam(params, _grads(gen, [1.0, 1.0]), state, torch.tensor([0.1, 0.1]), torch.zeros(2, dtype=torch.bool), hyper)
+    clip_and_adam(
+        params, _grads(gen, [1.0, 1.0]), state, torch.tensor([0.1, 0.1]), torch.zeros(2, dtype=torch.bool), hyper
+    )
     assert all(torch.equal(a, b) for a, b in zip(params, before[0]))
     assert all(torch.equal(a, b) for xs, ys in zip(state, before[1]) for a, b in zip(xs, ys))
 
@@ -119,7 +121,9 @@ def test_a_frozen_part_counts_in_the_clip_but_is_never_updated(compiled: bool, m
     for opt, ref_opt, m, ref in zip(opts, ref_opts, models, refs):
         for p, q in zip(m.head.parameters(), ref.head.parameters()):
             assert float(opt.state[p]["step"]) == float(ref_opt.state[q]["step"])
-            torch.testing.assert_close(opt.state[p]["exp_avg_sq"], ref_opt.state[q]["exp_avg_sq"], rtol=1e-5, atol=1e-10)
+            torch.testing.assert_close(
+                opt.state[p]["exp_avg_sq"], ref_opt.state[q]["exp_avg_sq"], rtol=1e-5, atol=1e-10
+            )
 
 
 @pytest.mark.parametrize("compiled", [False, True])

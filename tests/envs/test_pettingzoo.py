@@ -154,15 +154,29 @@ def test_termination_success_final_obs_on_prey() -> None:
     assert f"P{len(env.possible_agents)}" in env.render()
 
 
-def test_controller_drives_adapter() -> None:
+def test_controller_drives_adapter_exactly_as_the_batched_env() -> None:
+    """A controller playing through the PettingZoo face sees the observations, rewards and episode end that
+    the same controller gets from the batched env it wraps, step for step."""
     env = parallel_env("pcp-5x5")
+    direct = make_env("pcp-5x5", num_envs=1)
     ctrl = RandomController(env.spec, 1, np.random.default_rng(0))
-    env.reset(seed=0)
+    twin = RandomController(env.spec, 1, np.random.default_rng(0))
+    env.reset(seed=3)
+    obs = direct.reset(3)
     n = 0
     while env.agents:
-        env.step(env.to_action_dict(ctrl.act(env.team_obs())))
+        assert all(np.array_equal(v, obs[k]) for k, v in env.team_obs().items())
+        joint = ctrl.act(env.team_obs())
+        assert np.array_equal(joint, twin.act(obs))
+        _, rewards, terms, truncs, infos = env.step(env.to_action_dict(joint))
+        res = direct.step(joint)
         n += 1
-    assert 1 <= n <= env.spec.max_steps
+        assert [rewards[a] for a in env.possible_agents] == pytest.approx(res.reward[0].tolist())
+        assert all(t == bool(res.terminated[0]) for t in terms.values())
+        assert all(t == bool(res.truncated[0]) for t in truncs.values())
+        assert (not env.agents) == (res.done_idx.size > 0)
+        obs = res.obs
+    assert infos[env.possible_agents[0]]["episode_length"] == n == int(res.episode_length[0])
 
 
 @pytest.mark.parametrize("env_id", ["pp-10x10", "pcp-5x5", "fc-5x5"])

@@ -47,7 +47,12 @@ def test_run_directory_contents(tmp_path: Path) -> None:
     assert [int(float(r["iteration"])) for r in rows] == [1, 2, 3, 4]
     assert [r["eval_mean_steps"] != "" for r in rows] == [False, True, False, True]
     assert summary["iterations"] == 4 and summary["env_steps"] == 4 * 256
-    assert 1 <= summary["final_eval_mean_steps"] <= 40
+    # The final evaluation is the last evaluated row's, and re-evaluating the saved policy on the same
+    # episodes (the run's evaluation seed of iteration 4) gives the same steps per episode.
+    assert summary["final_eval_mean_steps"] == float(rows[-1]["eval_mean_steps"])
+    again = evaluate_run(d, episodes=TINY.eval_episodes, seed=1_000_003 * (TINY.seed + 1) + 4, greedy=TINY.eval_greedy)
+    assert again.episodes == TINY.eval_episodes
+    assert again.mean == pytest.approx(summary["final_eval_mean_steps"], rel=1e-9)
     # The saved config is resolved and re-runnable as is.
     saved = load_config(d / "config.json")
     assert saved == resolve(TINY)

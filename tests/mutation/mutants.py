@@ -22,9 +22,10 @@ from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 
 import libcst as cst
-from libcst.metadata import MetadataWrapper, PositionProvider
+from libcst.metadata import CodeRange, MetadataWrapper, PositionProvider
 from mutmut.mutation import mutators as mm
 
+_EMPTY = cst.Module([])
 _SWAPPED_CALLS = {"min": "max", "max": "min", "amin": "amax", "amax": "amin", "mean": "sum", "sum": "mean"}
 # Calls whose positional arguments commute or only pair up loops and shapes: a swap there is noise.
 _NO_SWAP = {"zip", "enumerate", "range", "isinstance", "getattr", "setattr", "hasattr", "max", "min"}
@@ -85,10 +86,10 @@ def op_swap_positional(node: cst.Call) -> Iterable[cst.CSTNode]:
     args = list(node.args)
     for i in range(len(args) - 1):
         a, b = args[i], args[i + 1]
-        if a.keyword is None and b.keyword is None and not a.star and not b.star:
-            if cst.Module([]).code_for_node(a.value) != cst.Module([]).code_for_node(b.value):
-                swapped = [*args[:i], a.with_changes(value=b.value), b.with_changes(value=a.value), *args[i + 2 :]]
-                yield node.with_changes(args=swapped)
+        positional = a.keyword is None and b.keyword is None and not a.star and not b.star
+        if positional and _EMPTY.code_for_node(a.value) != _EMPTY.code_for_node(b.value):
+            swapped = [*args[:i], a.with_changes(value=b.value), b.with_changes(value=a.value), *args[i + 2 :]]
+            yield node.with_changes(args=swapped)
 
 
 def op_drop_detach(node: cst.Call) -> Iterable[cst.CSTNode]:
@@ -103,13 +104,15 @@ def op_delete_call_statement(node: cst.Expr) -> Iterable[cst.CSTNode]:
         yield cst.Pass()
 
 
-def op_drop_decorator(node: cst.FunctionDef) -> Iterable[cst.CSTNode]:
-    """Each function decorator removed in turn, except the structural ones (property, staticmethod, ...)."""
-    for i, dec in enumerate(node.decorators):
+def removable_decorators(node: cst.FunctionDef) -> list[cst.Decorator]:
+    """The decorators a mutant may drop: all but the structural ones (property, staticmethod, ...)."""
+    out = []
+    for dec in node.decorators:
         inner = dec.decorator.func if isinstance(dec.decorator, cst.Call) else dec.decorator
         name = inner.attr.value if isinstance(inner, cst.Attribute) else getattr(inner, "value", "")
         if name not in _KEPT_DECORATORS:
-            yield node.with_changes(decorators=[*node.decorators[:i], *node.decorators[i + 1 :]])
+            out.append(dec)
+    return out
 
 
 Operator = tuple[type, Callable[..., Iterable[cst.CSTNode]]]
@@ -126,7 +129,6 @@ OPERATORS: list[Operator] = [
     (cst.Call, op_swap_positional),
     (cst.Call, op_drop_detach),
     (cst.Expr, op_delete_call_statement),
-    (cst.FunctionDef, op_drop_decorator),
 ]
 
 
@@ -136,7 +138,7 @@ class _Collector(cst.CSTVisitor):
     METADATA_DEPENDENCIES = (PositionProvider,)
 
     def __init__(self) -> None:
-        self.found: list[tuple[cst.CSTNode, cst.CSTNode, str, str, int]] = []
+        self.found: list[tuple[CodeRange, str | None, str, str]] = []
         self.scope: list[str] = []
 
     def on_visit(self, node: cst.CSTNode) -> bool:
@@ -146,11 +148,15 @@ class _Collector(cst.CSTVisitor):
             return False  # a docstring
         if isinstance(node, cst.BaseString):
             return False
-        line = self.get_metadata(PositionProvider, node).start.line
+        where = self.get_metadata(PositionProvider, node)
+        scope = ".".join(self.scope) or "<module>"
         for kind, op in OPERATORS:
             if isinstance(node, kind):
                 for new in op(node):
-                    self.found.append((node, new, op.__name__, ".".join(self.scope) or "<module>", line))
+                    self.found.append((where, _EMPTY.code_for_node(new), op.__name__, scope))
+        if isinstance(node, cst.FunctionDef):
+            for dec in removable_decorators(node):
+                self.found.append((self.get_metadata(PositionProvider, dec), None, "op_drop_decorator", scope))
         if isinstance(node, cst.ClassDef | cst.FunctionDef):
             self.scope.append(node.name.value)
         return True
@@ -171,19 +177,38 @@ def _changed_line(before: str, after: str) -> tuple[str, str]:
     return "", ""
 
 
+def _splice(lines: list[str], where: CodeRange, code: str | None) -> str:
+    """The source with the text at ``where`` replaced by ``code`` (None: the whole lines removed)."""
+    start, end = where.start, where.end
+    head, tail = lines[: start.line - 1], lines[end.line :]
+    if code is None:
+        return "".join(head + tail)
+    first, last = lines[start.line - 1], lines[end.line - 1]
+    return "".join([*head, first[: start.column] + code + last[end.column :], *tail])
+
+
 def mutants(source: str) -> Iterator[Mutant]:
-    """Every mutant of ``source`` (in source order); mutants that do not change the code are skipped."""
+    """Every mutant of ``source`` (in source order); mutants that do not change the code are skipped.
+
+    Each is the original text with one node's span replaced by the mutated node's code (fast, and
+    it leaves every other byte as it was); one that would not compile is skipped.
+    """
     wrapper = MetadataWrapper(cst.parse_module(source))
     collector = _Collector()
     wrapper.visit(collector)
-    module = wrapper.module
+    lines = source.splitlines(keepends=True)
     seen: dict[str, int] = {}
-    for node, new, op, scope, line in collector.found:
-        code = module.deep_replace(node, new).code
-        if code == module.code:
+    for where, new_code, op, scope in collector.found:
+        code = _splice(lines, where, new_code)
+        if code == source:
             continue
-        old_line, new_line = _changed_line(module.code, code)
+        try:
+            compile(code, "<mutant>", "exec")
+        except SyntaxError:
+            continue
+        old_line, new_line = _changed_line(source, code)
         base = f"{scope} | {old_line} | {new_line}"
         seen[base] = seen.get(base, 0) + 1
         key = base if seen[base] == 1 else f"{base} #{seen[base]}"
-        yield Mutant(key, scope, line, op.removeprefix("operator_").removeprefix("op_"), old_line, new_line, code)
+        name = op.removeprefix("operator_").removeprefix("op_")
+        yield Mutant(key, scope, where.start.line, name, old_line, new_line, code)

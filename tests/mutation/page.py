@@ -36,7 +36,10 @@ def _cell(text: str) -> str:
 
 def render_block(result: dict[str, Any], equivalents: dict[str, dict[str, str]]) -> str:
     """The markdown between the ``<!-- mutation -->`` markers."""
-    rows = ["| module | tests run | mutants | killed | equivalent | score |", "| --- | --- | ---: | ---: | ---: | ---: |"]
+    rows = [
+        "| module | tests run | mutants | killed | equivalent | score |",
+        "| --- | --- | ---: | ---: | ---: | ---: |",
+    ]
     tot = [0, 0, 0, 0]
     for module, entry in result["modules"].items():
         killed, n_eq, real = score(entry, equivalents.get(module, {}))

@@ -110,7 +110,7 @@ def _run_all(jobs: list[_Job], parallel: int, logs: Path, done: dict[int, tuple[
         pid, status = os.waitpid(-1, os.WNOHANG)
         if pid == 0:
             now = time.monotonic()
-            for i, job in running.values():
+            for _, job in running.values():
                 if not job.timed_out and now - job.started > job.timeout:
                     job.timed_out = True
                     os.killpg(job.pid, signal.SIGKILL)

@@ -41,7 +41,7 @@ def _randomised(comm: AttentionComm, seed: int) -> AttentionComm:
 
 
 def _reference(comm: AttentionComm, h: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
-    """z_i = LayerNorm(h_i + ReLU(W_o [head_1; ...] + b_o)), head = Σ_j softmax_j(q_i·k_j/√d) v_j, one agent at a time."""
+    """z_i = LayerNorm(h_i + ReLU(W_o [head_1; ...] + b_o)), head = Σ_j softmax_j(q_i·k_j/√d) v_j, agent by agent."""
     attn, heads = comm.attn, comm.attn.num_heads
     hidden = h.shape[-1]
     d = hidden // heads
