@@ -16,7 +16,6 @@ from ppo_helpers import SPEC, gather_minibatch, models, naive_gae, random_buffer
 from torch import nn
 
 from teamgail.algos import ppo as ppo_mod
-from teamgail.algos.returns import gae
 from teamgail.algos.ppo import (
     Minibatch,
     PPOConfig,
@@ -26,6 +25,7 @@ from teamgail.algos.ppo import (
     ppo_loss,
     to_segments,
 )
+from teamgail.algos.returns import gae
 
 CFG = PPOConfig(gamma=0.9, gae_lambda=0.6, segments_per_minibatch=2, entropy_coef=0.05, value_coef=0.7)
 """γ ≠ λ and a nonzero entropy weight, so swapping them or dropping a term changes the numbers."""
