@@ -8,6 +8,8 @@ its branch form ``A ≥ 0: min(r, 1+ε)·A; A < 0: max(r, 1-ε)·A``, then torch
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -165,8 +167,10 @@ def reference_update(
     rewards: Tensor,
     cfg: PPOConfig,
     gen: torch.Generator,
+    extra: Any = None,
 ) -> dict[str, float]:
-    """``cfg.epochs`` epochs: GAE with the current critic, a fresh permutation, one Adam step per minibatch."""
+    """``cfg.epochs`` epochs: GAE with the current critic, a fresh permutation, one Adam step per minibatch
+    (plus ``extra.loss`` on ``extra.batch()`` when given, an ``ExtraLoss`` that does not read ``mb.out``)."""
     params: list[nn.Parameter] = [p for g in opt.param_groups for p in g["params"]]
     n_seg = buf.h_seg.shape[0] * buf.h_seg.shape[1]
     sums: dict[str, float] = {}
@@ -177,6 +181,10 @@ def reference_update(
         for i in range(0, n_seg, cfg.batch_segments):
             mb = gather_minibatch(buf, adv, ret, perm[i : i + cfg.batch_segments])
             loss, stats = reference_loss(policy, critic, mb, cfg)
+            if extra is not None:
+                extra_loss, _ = extra.loss(policy, nn.ModuleDict(extra.modules()), mb, extra.batch())
+                loss = loss + extra_loss
+                stats["extra_loss"] = extra_loss.detach()
             opt.zero_grad()
             loss.backward()
             stats["grad_norm"] = nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)

@@ -14,6 +14,7 @@ import itertools
 import pytest
 import torch
 from ppo_helpers import models, random_buffer, reference_update
+from torch import nn
 
 from teamgail.algos import ppo as ppo_mod
 from teamgail.algos import step as step_mod
@@ -99,23 +100,84 @@ def test_two_identical_updates_are_identical(compiled: bool) -> None:
 
 
 def test_a_population_member_equals_its_run_alone_and_a_stopped_one_stays_put(compiled: bool) -> None:
-    cfg = dataclasses.replace(CFG, target_kl=0.02)
-    fresh, noisy = _member(3), _member(4)
-    alone = copy.deepcopy(fresh)
+    cfg = dataclasses.replace(CFG, target_kl=0.05)
+    noisy, fresh = _member(4), _member(3)
+    alone, ref = copy.deepcopy(fresh), copy.deepcopy(fresh)
     buf_fresh = random_buffer(fresh[0], 3)
     buf_fresh = dataclasses.replace(buf_fresh, logp=_exact_logp(fresh, buf_fresh))  # KL 0 at first: it steps
-    buf_noisy = random_buffer(noisy[0], 4)  # behaviour log-probs off by N(0, 0.3²): KL > 0.02 at once
+    buf_noisy = random_buffer(noisy[0], 4)  # behaviour log-probs off by N(0, 0.3²): KL > the target at once
     before_noisy = _params(noisy)
-    (s_fresh, s_noisy), gens = _update([fresh, noisy], [buf_fresh, buf_noisy], [7, 8], cfg, compiled)
+    (s_noisy, s_fresh), gens = _update([noisy, fresh], [buf_noisy, buf_fresh], [8, 7], cfg, compiled)
     (s_alone,), _ = _update([alone], [buf_fresh], [7], cfg, compiled)
     assert s_noisy["ppo_updates"] == 0 and all(torch.equal(p, q) for p, q in zip(before_noisy, _params(noisy)))
     assert not noisy[2].state or all(float(s["step"]) == 0 for s in noisy[2].state.values())
     # A stopped member draws no more permutations than the one of the epoch it stopped in.
-    assert torch.equal(gens[1].get_state(), _after_one_perm(8, 4))
-    assert s_fresh["ppo_updates"] >= 1
+    assert torch.equal(gens[0].get_state(), _after_one_perm(8, 4))
     assert s_fresh == pytest.approx(s_alone, rel=1e-5, abs=1e-7)
     for p, q in zip(_params(fresh), _params(alone)):
         torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-7)
+    # The target was never reached by the fresh member, so it took every step, as the reference does.
+    assert s_fresh["ppo_updates"] == 4
+    reference_update(*ref, buf_fresh, buf_fresh.rewards, CFG, torch.Generator().manual_seed(7))
+    for p, q in zip(_params(fresh), _params(ref)):
+        torch.testing.assert_close(p, q, rtol=1e-4, atol=1e-6)
+
+
+def test_a_single_minibatch_update_reports_that_steps_stats(compiled: bool) -> None:
+    cfg = dataclasses.replace(CFG, epochs=1, segments_per_minibatch=4)  # 4 segments: one step in all
+    member = _member(5)
+    ref = copy.deepcopy(member)
+    buf = random_buffer(member[0], 5)
+    (stats,), _ = _update([member], [buf], [2], cfg, compiled)
+    want = reference_update(*ref, buf, buf.rewards, cfg, torch.Generator().manual_seed(2))
+    assert stats["ppo_updates"] == 1
+    for key, value in want.items():
+        assert stats[key] == pytest.approx(value, rel=1e-4, abs=1e-6), key
+
+
+class _Extra:
+    """An extra term 2·mean(lin(x)²) on a batch x that changes every call; counts its hand-backs."""
+
+    def __init__(self) -> None:
+        self.lin = nn.Linear(3, 2, bias=False)
+        self.calls, self.advanced = 0, 0
+
+    def modules(self):
+        return {"lin": self.lin}
+
+    def batch(self):
+        self.calls += 1
+        return torch.arange(6, dtype=torch.float32).reshape(2, 3) / self.calls
+
+    def loss(self, policy, modules, mb, batch):
+        value = 2.0 * modules["lin"](batch).pow(2).mean()
+        return value, {"_seen": batch.sum()}
+
+    def advance(self, stats) -> None:
+        assert "_seen" in stats
+        self.advanced += 1
+
+
+def test_extra_terms_are_drawn_stepped_and_handed_back_once_per_step(compiled: bool) -> None:
+    policy, critic = models(6)
+    extra = _Extra()
+    ref_policy, ref_critic, ref_extra = copy.deepcopy((policy, critic, extra))
+    params = [*policy.parameters(), *critic.parameters(), *extra.lin.parameters()]
+    ref_params = [*ref_policy.parameters(), *ref_critic.parameters(), *ref_extra.lin.parameters()]
+    opt = torch.optim.Adam(params, lr=CFG.lr, eps=CFG.adam_eps)
+    ref_opt = torch.optim.Adam(ref_params, lr=CFG.lr, eps=CFG.adam_eps)
+    buf = random_buffer(policy, 6)
+    objective = PPOObjective(policy, critic, CFG, extra)
+    step = PopulationStep([objective], [opt], CFG.max_grad_norm, compile=compiled)
+    (stats,) = ppo_update(step, [objective], [buf], [buf.rewards], [torch.Generator().manual_seed(4)])
+    want = reference_update(
+        ref_policy, ref_critic, ref_opt, buf, buf.rewards, CFG, torch.Generator().manual_seed(4), ref_extra
+    )
+    assert extra.calls == extra.advanced == 4 and "_seen" not in stats
+    for key, value in want.items():
+        assert stats[key] == pytest.approx(value, rel=1e-4, abs=1e-6), key
+    for p, q in zip(params, ref_params):
+        torch.testing.assert_close(p, q, rtol=1e-4, atol=1e-6)
 
 
 def _exact_logp(member, buf) -> torch.Tensor:

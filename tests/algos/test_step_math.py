@@ -142,3 +142,18 @@ def test_identical_members_take_identical_steps(compiled: bool, monkeypatch: pyt
         step.end()
         assert torch.equal(stats["grad_norm"][0], stats["grad_norm"][1])
     assert all(torch.equal(p, q) for p, q in zip(*(m.parameters() for m in models)))
+
+
+def test_a_step_needs_begin_and_end_needs_a_begin() -> None:
+    model = _TwoLayers()
+    step = PopulationStep([model], [torch.optim.Adam(model.parameters())], 1.0)
+    batch = stack_members([(torch.randn(2, 4), torch.randn(2, 2))])
+    with pytest.raises(AssertionError, match="begin"):
+        step(*batch)
+    step.begin()
+    step(*batch)
+    step.end()
+    with pytest.raises(AssertionError, match="begin"):
+        step(*batch)  # end() closed it
+    with pytest.raises(AssertionError, match="begin"):
+        step.end()

@@ -7,12 +7,14 @@ mutants in ``equivalent.json`` survive edits elsewhere in the file.
 Operators, from mutmut (``mutmut.mutation.mutators``, used as a library): numbers +1, True/False,
 binary/comparison/boolean operator swaps (+↔-, *↔/, <↔<=, ==↔!=, and↔or, ...), ``is``/``in``
 negation, ``not``/``~`` removal, augmented to plain assignment, and a ternary forced down each arm.
-Added here, for the ways tensor code goes wrong: a bare call statement deleted (``zero_grad()``,
-``copy_``), a keyword argument dropped (``dim=``, ``keepdim=``, ``max=``), two adjacent positional
-arguments swapped (γ and λ, terminated and truncated), ``min``↔``max`` and ``mean``↔``sum``, a
-``.detach()`` removed and a function decorator removed (``@torch.no_grad()``). Not mutated:
-strings (labels and messages, not maths), docstrings, annotations, imports, ``raise`` and
-``assert`` statements, and mutmut's ``x = None`` and argument-to-None mutants (each only crashes).
+Added here, for the ways tensor code goes wrong: a bare call statement or a store into an
+attribute or element deleted (``zero_grad()``, ``copy_``, ``p.grad = None``; a store into a
+plain name is not), a keyword argument dropped (``dim=``, ``keepdim=``, ``max=``), two adjacent
+positional arguments swapped (γ and λ, terminated and truncated), ``min``↔``max`` and
+``mean``↔``sum``, a ``.detach()`` removed and a function decorator removed (``@torch.no_grad()``).
+Not mutated: strings (labels and messages, not maths), docstrings, annotations, imports,
+``raise`` and ``assert`` statements, and mutmut's ``x = None`` and argument-to-None mutants
+(each only crashes).
 """
 
 from __future__ import annotations
@@ -104,6 +106,12 @@ def op_delete_call_statement(node: cst.Expr) -> Iterable[cst.CSTNode]:
         yield cst.Pass()
 
 
+def op_delete_store(node: cst.Assign) -> Iterable[cst.CSTNode]:
+    """A store into an attribute or an element (``p.grad = None``, ``adv[t] = acc``) replaced by ``pass``."""
+    if all(isinstance(t.target, cst.Attribute | cst.Subscript) for t in node.targets):
+        yield cst.Pass()
+
+
 def removable_decorators(node: cst.FunctionDef) -> list[cst.Decorator]:
     """The decorators a mutant may drop: all but the structural ones (property, staticmethod, ...)."""
     out = []
@@ -129,6 +137,7 @@ OPERATORS: list[Operator] = [
     (cst.Call, op_swap_positional),
     (cst.Call, op_drop_detach),
     (cst.Expr, op_delete_call_statement),
+    (cst.Assign, op_delete_store),
 ]
 
 

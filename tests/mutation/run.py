@@ -130,23 +130,57 @@ def _report(job: _Job, code: int, n: int, total: int) -> None:
     print(f"[{n}/{total}] {job.target.module} {verdict:8} {what}", flush=True)
 
 
-def _prepare() -> None:
-    """Import what every child would otherwise import anew (torch alone takes ~2 s), single-threaded."""
-    import hypothesis  # noqa: F401
-    import numpy  # noqa: F401
-    import pytest  # noqa: F401
-    import scipy.special  # noqa: F401
+def _third_party_modules(targets: Sequence[Target], logs: Path) -> list[str]:
+    """The modules from outside this repository that collecting the targets' tests imports (found in a child)."""
+    listing = logs / "modules.txt"
+    pid = os.fork()
+    if pid == 0:
+        fd = os.open(logs / "collect.log", os.O_WRONLY | os.O_CREAT | os.O_TRUNC)
+        os.dup2(fd, 1)
+        os.dup2(fd, 2)
+        import pytest
+        import torch.testing
+
+        files = [str(ROOT / "tests" / f) for t in targets for f in t.tests]
+        pytest.main(
+            [*files, "--collect-only", "-q", "-p", "no:cacheprovider", "-p", "no:xdist", "--rootdir", str(ROOT)]
+        )
+        torch.testing.assert_close(torch.zeros(1), torch.zeros(1))  # its first call imports a lot
+        names = []
+        for name, module in list(sys.modules.items()):
+            path = getattr(module, "__file__", None) or ""
+            if path and not path.startswith(str(ROOT)) and not name.startswith("teamgail"):
+                names.append(name)
+        listing.write_text("\n".join(sorted(names)))
+        os._exit(0)
+    os.waitpid(pid, 0)
+    return listing.read_text().split() if listing.exists() else []
+
+
+def _prepare(targets: Sequence[Target], logs: Path) -> None:
+    """Import in this process what every child would otherwise import anew (torch, numpy, gymnasium, pytest,
+    hypothesis, ...: ~10 s per child on a busy machine), single-threaded; never teamgail or the tests."""
+    import importlib
+
     import torch
 
     torch.set_num_threads(1)
     os.environ["OMP_NUM_THREADS"] = "1"
+    for name in _third_party_modules(targets, logs):
+        try:
+            importlib.import_module(name)
+        except Exception:  # a module that only imports inside its package's context: the child imports it
+            continue
+    import torch.testing
+
+    torch.testing.assert_close(torch.zeros(1), torch.zeros(1))
 
 
 def run(targets: Sequence[Target], parallel: int) -> dict[str, dict]:
     """Baselines, then every in-scope mutant of ``targets``; the result entry of each module."""
-    _prepare()
     logs = Path(os.environ.get("TMPDIR", "/tmp")) / f"teamgail-mutation-{os.getpid()}"
     logs.mkdir(parents=True, exist_ok=True)
+    _prepare(targets, logs)
     done: dict[int, tuple[_Job, int, float]] = {}
     base = [_Job(t, None, timeout=600.0) for t in targets]
     _run_all(base, parallel, logs, done)
