@@ -54,6 +54,8 @@ def test_defaults_are_the_thesis_hyperparameters() -> None:
     # The project's own documented choices (not in the table): PPO's usual value weight, Adam ε, reward scaling.
     assert (cfg.value_coef, cfg.adam_eps, cfg.normalize_rewards, cfg.target_kl) == (0.5, 1e-5, True, None)
     assert PPOConfig(segments_per_minibatch=32).batch_segments == 32
+    with pytest.raises(dataclasses.FrozenInstanceError):  # one config is shared by a run's objective and update
+        cfg.clip = 0.3  # type: ignore[misc]
     # GAE's own defaults are the same γ and λ.
     gen = torch.Generator().manual_seed(0)
     r, v, nv = (torch.randn(5, 2, 3, generator=gen) for _ in range(3))

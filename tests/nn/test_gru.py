@@ -62,3 +62,22 @@ def test_policy_step_agent_by_agent(share: bool, message_dim: int | None) -> Non
         torch.testing.assert_close(out.logits[:, i, : n_actions[i]], logits, rtol=1e-5, atol=1e-5)
         assert torch.all(out.logits[:, i, n_actions[i] :] == MASK_FILL)
     torch.testing.assert_close(out.h[reset], policy.step(obs, torch.zeros_like(h), reset).h[reset])
+
+
+def test_initialisation_follows_pytorchs_default_schemes() -> None:
+    """Linear and GRU weights uniform in ±1/√fan (the bound nearly reached), attention biases 0, LayerNorm 1 and 0."""
+    policy = TeamPolicy(SPEC, hidden=64, comm="attention", generator=torch.Generator().manual_seed(4))
+    net = policy.groups["a"].sets[0]
+    for p, fan in [(net.enc.weight, 4), (net.enc.bias, 4), (net.head.weight, 64), (net.head.bias, 64)]:
+        bound = 1 / fan**0.5
+        assert float(p.abs().max()) <= bound and float(p.abs().max()) > 0.8 * bound
+    for p in net.gru.parameters():
+        assert 0.8 / 8 < float(p.abs().max()) <= 1 / 8  # 1/√64
+    attn = policy.comm.attn
+    limit = (6 / (64 + 3 * 64)) ** 0.5  # xavier on the packed [3H, H] input projection
+    assert 0.8 * limit < float(attn.in_proj_weight.abs().max()) <= limit
+    assert torch.equal(attn.in_proj_bias, torch.zeros_like(attn.in_proj_bias))
+    assert torch.equal(policy.comm.norm.weight, torch.ones(64)) and torch.equal(policy.comm.norm.bias, torch.zeros(64))
+    a = TeamPolicy(SPEC, hidden=8, generator=torch.Generator().manual_seed(5))
+    b = TeamPolicy(SPEC, hidden=8, generator=torch.Generator().manual_seed(5))
+    assert all(torch.equal(p, q) for p, q in zip(a.parameters(), b.parameters()))
