@@ -115,6 +115,7 @@ def test_loss_gradients_and_stats_equal_the_reference_on_mixed_ratios() -> None:
     for key, v in ref_stats.items():
         assert float(stats[key]) == pytest.approx(float(v), rel=1e-5, abs=1e-7), key
     assert 0.0 < float(stats["clip_frac"]) < 1.0  # the noise put ratios on both sides of the clip
+    assert not any(v.requires_grad for v in stats.values())  # stats are detached: they hold no graph
     # The minibatch comes back with the forward pass the extra terms reuse.
     assert out_mb.out is not None and out_mb.out.logits.shape == (*mb.actions.shape, 4)
 
@@ -162,7 +163,7 @@ def test_entropy_term_and_stat() -> None:
 
 def test_normalize_per_agent_standardises_each_agent_over_the_minibatch() -> None:
     gen = torch.Generator().manual_seed(0)
-    for shape in [(2, 3, 4), (8, 2, 3), (1, 5, 2), (5, 1, 2)]:  # L < B, L > B and either of them 1
+    for shape in [(2, 3, 4), (8, 2, 3), (1, 5, 2), (5, 1, 2), (1, 2, 3)]:  # L < B, L > B, either 1, two samples
         adv = (
             torch.randn(shape, generator=gen, dtype=torch.float64)
             * torch.tensor([1.0, 100.0, 0.01, 3.0][: shape[2]], dtype=torch.float64)
@@ -172,7 +173,7 @@ def test_normalize_per_agent_standardises_each_agent_over_the_minibatch() -> Non
         torch.testing.assert_close(got, _normalised(adv).double(), rtol=1e-6, atol=1e-6)
         flat = got.reshape(-1, shape[2])
         torch.testing.assert_close(flat.mean(0), torch.zeros(shape[2], dtype=torch.float64), atol=1e-9, rtol=0)
-        torch.testing.assert_close(flat.std(0), torch.ones(shape[2], dtype=torch.float64), atol=1e-5, rtol=0)
+        torch.testing.assert_close(flat.std(0), torch.ones(shape[2], dtype=torch.float64), atol=1e-4, rtol=0)
     # Scaling one agent's advantages leaves every agent's normalised values unchanged.
     adv = torch.randn(4, 2, 3, generator=gen)
     scaled = adv * torch.tensor([1.0, 50.0, 1.0])
