@@ -201,3 +201,14 @@ def _after_one_perm(seed: int, n: int) -> torch.Tensor:
     g = torch.Generator().manual_seed(seed)
     torch.randperm(n, generator=g)
     return g.get_state()
+
+
+def test_when_every_member_stops_the_update_ends_with_their_stats(compiled: bool) -> None:
+    cfg = dataclasses.replace(CFG, target_kl=1e-6, epochs=3)
+    member = _member(9)
+    before = _params(member)
+    buf = random_buffer(member[0], 9)  # off-policy log-probs: over the target at the first check
+    (stats,), gens = _update([member], [buf], [1], cfg, compiled)
+    assert stats == {"ppo_updates": 0.0}
+    assert all(torch.equal(p, q) for p, q in zip(before, _params(member)))
+    assert torch.equal(gens[0].get_state(), _after_one_perm(1, 4))  # later epochs draw nothing
