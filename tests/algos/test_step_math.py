@@ -157,3 +157,15 @@ def test_a_step_needs_begin_and_end_needs_a_begin() -> None:
         step(*batch)  # end() closed it
     with pytest.raises(AssertionError, match="begin"):
         step.end()
+
+
+def test_the_clip_coefficient_is_max_over_norm_plus_1e6_as_torchs() -> None:
+    """At tiny norms the 1e-6 in max / (norm + 1e-6) dominates: the clipped gradient must still be torch's."""
+    g = [torch.full((1, 4), 1e-6)]  # norm 2e-6
+    p, ref = [torch.zeros(1, 4)], nn.Parameter(torch.zeros(4))
+    state = [[torch.zeros(1, 4)], [torch.zeros(1, 4)], [torch.zeros(1)]]
+    hyper = {"betas": BETAS, "eps": EPS, "max_grad_norm": 1e-6}
+    clip_and_adam(p, g, state, torch.tensor([1.0]), torch.ones(1, dtype=torch.bool), hyper)
+    ref.grad = g[0][0].clone()
+    nn.utils.clip_grad_norm_([ref], 1e-6)
+    torch.testing.assert_close(state[0][0][0], (1 - BETAS[0]) * ref.grad, rtol=1e-6, atol=0)
