@@ -51,6 +51,7 @@ def test_the_loss_is_lambda1_reconstruction_plus_lambda2_bc() -> None:
     assert float(stats["rec_loss"]) == pytest.approx(float(rec)) and float(stats["bc_loss"]) == pytest.approx(float(bc))
     assert not stats["rec_loss"].requires_grad and not stats["bc_loss"].requires_grad
     torch.testing.assert_close(stats["_bc_h_last"], h_last.detach())
+    assert not stats["_bc_h_last"].requires_grad  # handed back as data, not a path into this step's graph
     # λ1 scales the reverse model's gradient; both terms reach the policy.
     params = list(reverse.parameters())
     got = torch.autograd.grad(loss, params, retain_graph=True)

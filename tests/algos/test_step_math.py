@@ -169,3 +169,23 @@ def test_the_clip_coefficient_is_max_over_norm_plus_1e6_as_torchs() -> None:
     ref.grad = g[0][0].clone()
     nn.utils.clip_grad_norm_([ref], 1e-6)
     torch.testing.assert_close(state[0][0][0], (1 - BETAS[0]) * ref.grad, rtol=1e-6, atol=0)
+
+
+def test_the_eager_step_ignores_stale_gradients_and_leaves_none() -> None:
+    torch.manual_seed(5)
+    model = _TwoLayers()
+    ref = copy.deepcopy(model)
+    opt, ref_opt = torch.optim.Adam(model.parameters(), lr=1e-2), torch.optim.Adam(ref.parameters(), lr=1e-2)
+    for p in model.parameters():
+        p.grad = torch.full_like(p, 7.0)  # e.g. left by an earlier backward outside the step
+    step = PopulationStep([model], [opt], 1.0)
+    x, y = torch.randn(8, 4), torch.randn(8, 2)
+    step.begin()
+    step(*stack_members([(x, y)]))
+    step.end()
+    assert all(p.grad is None for p in model.parameters())
+    ref(x, y)[0].backward()
+    nn.utils.clip_grad_norm_(ref.parameters(), 1.0)
+    ref_opt.step()
+    for p, q in zip(model.parameters(), ref.parameters()):
+        torch.testing.assert_close(p, q)

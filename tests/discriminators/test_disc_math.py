@@ -47,3 +47,81 @@ def test_steps_equal_a_plain_adam_loop_on_softplus_bce(kind: str) -> None:
         torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-7)
     assert stats["disc_steps"] == 3.0
     assert stats["disc_loss"] == pytest.approx(sum(losses) / 3, rel=1e-5)
+
+
+def test_the_head_mlp_is_linear_relu_linear_relu_linear() -> None:
+    from teamgail.discriminators.base import mlp
+
+    net = mlp(5, 7, 2)
+    x = torch.randn(3, 5, generator=torch.Generator().manual_seed(2))
+    lin = [m for m in net if isinstance(m, torch.nn.Linear)]
+    assert [(m.in_features, m.out_features) for m in lin] == [(5, 7), (7, 7), (7, 2)]
+    want = lin[2](torch.relu(lin[1](torch.relu(lin[0](x)))))
+    torch.testing.assert_close(net(x), want)
+    assert mlp(4, 3)[-1].out_features == 1  # one logit by default
+
+
+def test_stats_are_detached_exact_rates_and_means() -> None:
+    from teamgail.discriminators.base import _stats
+
+    logits_expert = torch.tensor([-1.0, 0.0, 0.5, 2.0], requires_grad=True)
+    logits_policy = torch.tensor([-2.0, 0.0, 0.5, 3.0], requires_grad=True)
+    loss = (logits_expert * logits_policy).sum()
+    stats = _stats(loss, logits_expert, logits_policy)
+    assert not any(v.requires_grad for v in stats.values())
+    assert float(stats["disc_acc_expert"]) == 0.5  # ℓ > 0 (0 itself is not "expert")
+    assert float(stats["disc_acc_policy"]) == 0.25  # ℓ < 0
+    assert float(stats["disc_logit_expert"]) == pytest.approx(0.375)
+    assert float(stats["disc_logit_policy"]) == pytest.approx(0.375)
+    assert float(stats["disc_loss"]) == float(loss)
+
+
+def test_trainer_defaults_and_its_one_step_mean() -> None:
+    from teamgail.discriminators import steps_per_rollout
+
+    spec = hetero_spec()
+    gen = torch.Generator().manual_seed(3)
+    disc = make_discriminator("mixed", spec, 8, gen)
+    trainer = DiscriminatorTrainer(disc, 1e-3)
+    assert trainer.generator.initial_seed() == 0  # a fixed default, not the global RNG
+    mine = torch.Generator().manual_seed(11)
+    assert DiscriminatorTrainer(disc, 1e-3, mine).generator is mine
+    sizes: list[int] = []
+
+    def sampler(batch: int):
+        sizes.append(batch)
+        return random_obs(spec, (batch,), gen), random_actions(spec, (batch,), gen)
+
+    before = copy.deepcopy(disc)
+    stats = trainer.train(sampler, sampler, 1)
+    assert sizes == [128, 128]  # the thesis' 128 policy + 128 expert transitions per step
+    assert stats["disc_steps"] == 1.0 and stats["disc_loss"] > 0
+    with torch.no_grad():
+        assert any(not torch.equal(p, q) for p, q in zip(disc.parameters(), before.parameters()))
+    assert steps_per_rollout(300, 128) == 2 and isinstance(steps_per_rollout(256, 128), int)
+
+
+def test_a_one_step_train_reports_that_steps_loss() -> None:
+    spec = hetero_spec()
+    gen = torch.Generator().manual_seed(4)
+    disc = make_discriminator("local", spec, 8, torch.Generator().manual_seed(5))
+    ref = copy.deepcopy(disc)
+    batch = [(random_obs(spec, (6,), gen), random_actions(spec, (6,), gen)) for _ in range(2)]
+    stats = DiscriminatorTrainer(disc, 1e-2).train(_Pool(batch[:1]), _Pool(batch[1:]), 1, 6)
+    with torch.no_grad():
+        want = F.softplus(-ref(*batch[1])).mean() + F.softplus(ref(*batch[0])).mean()
+    assert stats["disc_loss"] == pytest.approx(float(want), rel=1e-6)
+
+
+def test_no_optimiser_for_an_untrainable_discriminator_and_the_logit_sign() -> None:
+    spec = hetero_spec()
+    disc = make_discriminator("mixed", spec, 8, torch.Generator().manual_seed(6))
+    assert disc.logits_expert_is_high
+    disc.trainable = False  # its parameters still require grad: the flag alone decides
+    assert DiscriminatorTrainer(disc, 1e-3).optimizer is None
+    control = make_discriminator("control", spec, 8, torch.Generator().manual_seed(6))
+    gen = torch.Generator().manual_seed(7)
+    pool = [(random_obs(spec, (5,), gen), random_actions(spec, (5,), gen))]
+    stats = DiscriminatorTrainer(control, 1e-3).train(_Pool(pool), None, 3, 5)
+    with torch.no_grad():
+        assert stats == {"disc_steps": 0.0, "disc_logit_policy": pytest.approx(float(control(*pool[0]).mean()))}

@@ -48,7 +48,9 @@ TARGETS: tuple[Target, ...] = (
     Target("discriminators/base.py", ("discriminators/test_disc_training.py", "discriminators/test_disc_math.py")),
     Target("discriminators/mixed.py", ("discriminators/test_disc_architectures.py",)),
     Target("discriminators/rewards.py", ("discriminators/test_disc_rewards.py",)),
-    Target("discriminators/absorbing.py", ("discriminators/test_absorbing.py", "discriminators/test_absorbing_math.py")),
+    Target(
+        "discriminators/absorbing.py", ("discriminators/test_absorbing.py", "discriminators/test_absorbing_math.py")
+    ),
     Target("nn/comm.py", ("nn/test_comm_math.py",)),
     Target("nn/policy.py", ("nn/test_gru.py", "nn/test_policy.py")),
     Target("nn/critic.py", ("nn/test_critic_math.py", "nn/test_critic.py")),
