@@ -44,11 +44,18 @@ def render_block(result: dict[str, Any], equivalents: dict[str, dict[str, str]])
     for module, entry in result["modules"].items():
         killed, n_eq, real = score(entry, equivalents.get(module, {}))
         tests = ", ".join(t.split("/")[-1] for t in entry["tests"])
-        rows.append(f"| {module} | {tests} | {entry['mutants']} | {killed} | {n_eq} | {100 * killed / real:.1f}% |")
+        mark = " †" if entry.get("survivors_rerun") else ""
+        rows.append(
+            f"| {module}{mark} | {tests} | {entry['mutants']} | {killed} | {n_eq} | {100 * killed / real:.1f}% |"
+        )
         tot = [tot[0] + entry["mutants"], tot[1] + killed, tot[2] + n_eq, tot[3] + real]
     rows.append(f"| **all** | | {tot[0]} | {tot[1]} | {tot[2]} | **{100 * tot[1] / max(tot[3], 1):.1f}%** |")
     lines = [*rows, ""]
-    lines.append("Score: killed / (mutants − equivalent). Surviving mutants, each with why it survives:")
+    lines.append("Score: killed / (mutants − equivalent).")
+    if any(e.get("survivors_rerun") for e in result["modules"].values()):
+        lines.append("† the survivors of the full run were run again after tests were added (`--survivors`).")
+    lines.append("")
+    lines.append("Surviving mutants, each with why it survives:")
     lines.append("")
     for module, entry in result["modules"].items():
         reasons = equivalents.get(module, {})

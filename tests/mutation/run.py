@@ -176,8 +176,9 @@ def _prepare(targets: Sequence[Target], logs: Path) -> None:
     torch.testing.assert_close(torch.zeros(1), torch.zeros(1))
 
 
-def run(targets: Sequence[Target], parallel: int) -> dict[str, dict]:
-    """Baselines, then every in-scope mutant of ``targets``; the result entry of each module."""
+def run(targets: Sequence[Target], parallel: int, only_keys: dict[str, set[str]] | None = None) -> dict[str, dict]:
+    """Baselines, then every in-scope mutant of ``targets`` (or only those named in ``only_keys[module]``);
+    the result entry of each module (counting only the mutants run)."""
     logs = Path(os.environ.get("TMPDIR", "/tmp")) / f"teamgail-mutation-{os.getpid()}"
     logs.mkdir(parents=True, exist_ok=True)
     _prepare(targets, logs)
@@ -192,7 +193,7 @@ def run(targets: Sequence[Target], parallel: int) -> dict[str, dict]:
     for t in targets:
         source = (SRC / "teamgail" / t.module).read_text()
         for m in mutants(source):
-            if t.covers(m.scope):
+            if t.covers(m.scope) and (only_keys is None or m.key in only_keys[t.module]):
                 jobs.append(_Job(t, m, timeout=4 * took[t.module] + 10))
     done.clear()
     start = time.monotonic()
@@ -223,6 +224,11 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--only", nargs="*", default=None, help="modules (e.g. algos/ppo.py) to run; default all")
     parser.add_argument("--jobs", type=int, default=2, help="mutants run at once")
     parser.add_argument("--count", action="store_true", help="only print how many mutants each module has")
+    parser.add_argument(
+        "--survivors",
+        action="store_true",
+        help="rerun only the stored survivors of the modules (after adding tests); killed ones stay counted",
+    )
     args = parser.parse_args(argv)
     targets = [t for t in TARGETS if args.only is None or t.module in args.only]
     if args.only and len(targets) != len(args.only):
@@ -232,8 +238,20 @@ def main(argv: Sequence[str] | None = None) -> None:
             n = sum(t.covers(m.scope) for m in mutants((SRC / "teamgail" / t.module).read_text()))
             print(f"{t.module}: {n}")
         return
-    results = run(targets, args.jobs)
     stored = json.loads(RESULT.read_text()) if RESULT.exists() else {"modules": {}}
+    if args.survivors:
+        targets = [t for t in targets if t.module in stored["modules"]]
+        keys = {t.module: {s["key"] for s in stored["modules"][t.module]["survivors"]} for t in targets}
+        results = run(targets, args.jobs, keys)
+        for module, new in results.items():
+            old = stored["modules"][module]
+            new["killed"] += old["killed"]
+            new["timeouts"] += old["timeouts"]
+            new["seconds"] += old["seconds"]
+            new["mutants"] = old["mutants"]
+            new["survivors_rerun"] = True  # its survivors were run again after tests were added
+    else:
+        results = run(targets, args.jobs)
     stored["modules"].update(results)
     stored["modules"] = {t.module: stored["modules"][t.module] for t in TARGETS if t.module in stored["modules"]}
     RESULT.write_text(json.dumps(stored, indent=1, ensure_ascii=False) + "\n")
