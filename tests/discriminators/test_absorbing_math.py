@@ -62,3 +62,8 @@ def test_terminal_reward_is_the_discounted_absorbing_reward_at_terminated_steps(
     want = rewards.clone()
     want[2, 1] += bonus.double()
     torch.testing.assert_close(out, want)
+
+
+def test_a_zero_discount_is_allowed_and_gives_no_terminal_reward() -> None:
+    state = AbsorbingState(2, lr=0.1, gamma=0.0)
+    assert torch.equal(state.terminal_reward(log_d), torch.zeros(2))

@@ -46,7 +46,9 @@ TARGETS: tuple[Target, ...] = (
     ),
     Target("algos/imitation.py", ("algos/test_aux_math.py",), exclude=("<module>", "Imitation")),  # AuxTerms
     Target("discriminators/base.py", ("discriminators/test_disc_training.py", "discriminators/test_disc_math.py")),
-    Target("discriminators/mixed.py", ("discriminators/test_disc_architectures.py",)),
+    Target(
+        "discriminators/mixed.py", ("discriminators/test_disc_architectures.py", "discriminators/test_disc_math.py")
+    ),
     Target("discriminators/rewards.py", ("discriminators/test_disc_rewards.py",)),
     Target(
         "discriminators/absorbing.py", ("discriminators/test_absorbing.py", "discriminators/test_absorbing_math.py")
