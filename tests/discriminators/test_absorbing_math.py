@@ -67,3 +67,10 @@ def test_terminal_reward_is_the_discounted_absorbing_reward_at_terminated_steps(
 def test_a_zero_discount_is_allowed_and_gives_no_terminal_reward() -> None:
     state = AbsorbingState(2, lr=0.1, gamma=0.0)
     assert torch.equal(state.terminal_reward(log_d), torch.zeros(2))
+
+
+def test_extra_state_holds_detached_copies_and_no_optimiser_when_untrained() -> None:
+    state = AbsorbingState(2, lr=0.1, gamma=0.9)
+    saved = state.extra_state()
+    assert not saved["logit"].requires_grad and saved["optimizer"] is not None
+    assert AbsorbingState(2, lr=0.1, gamma=0.9, trainable=False).extra_state()["optimizer"] is None

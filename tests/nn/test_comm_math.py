@@ -99,5 +99,8 @@ def test_make_comm_builds_each_mode_and_rejects_others() -> None:
     assert isinstance(concat, ConcatComm) and concat.out_dim == 4 + 2 * 2
     attention = make_comm("attention", 3, 4, 2)
     assert isinstance(attention, AttentionComm) and attention.attn.num_heads == 2
+    assert attention.out_dim == 4 and attention.attn.embed_dim == 4 and attention.attn.kdim == 2
+    # The agent table is rebuilt from the team size, never saved in a checkpoint.
+    assert "others" not in concat.state_dict() and concat.others.dtype == torch.long
     with pytest.raises(TeamGailError, match="unknown comm mode"):
         make_comm("broadcast", 3, 4, 2)

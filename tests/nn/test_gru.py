@@ -70,9 +70,11 @@ def test_initialisation_follows_pytorchs_default_schemes() -> None:
     net = policy.groups["a"].sets[0]
     for p, fan in [(net.enc.weight, 4), (net.enc.bias, 4), (net.head.weight, 64), (net.head.bias, 64)]:
         bound = 1 / fan**0.5
-        assert float(p.abs().max()) <= bound and float(p.abs().max()) > 0.8 * bound
+        assert float(p.abs().max()) <= bound
+        if p.numel() >= 64:  # enough draws to come near both ends of the interval
+            assert float(p.max()) > 0.8 * bound and float(p.min()) < -0.8 * bound
     for p in net.gru.parameters():
-        assert 0.8 / 8 < float(p.abs().max()) <= 1 / 8  # 1/√64
+        assert float(p.abs().max()) <= 1 / 8 and float(p.max()) > 0.8 / 8 and float(p.min()) < -0.8 / 8  # 1/√64
     attn = policy.comm.attn
     limit = (6 / (64 + 3 * 64)) ** 0.5  # xavier on the packed [3H, H] input projection
     assert 0.8 * limit < float(attn.in_proj_weight.abs().max()) <= limit
@@ -81,3 +83,22 @@ def test_initialisation_follows_pytorchs_default_schemes() -> None:
     a = TeamPolicy(SPEC, hidden=8, generator=torch.Generator().manual_seed(5))
     b = TeamPolicy(SPEC, hidden=8, generator=torch.Generator().manual_seed(5))
     assert all(torch.equal(p, q) for p, q in zip(a.parameters(), b.parameters()))
+
+
+def test_init_refuses_a_module_it_does_not_know() -> None:
+    with pytest.raises(TypeError, match="Conv1d"):
+        policy_mod.init_parameters(torch.nn.Sequential(torch.nn.Conv1d(2, 2, 3)), torch.Generator())
+    policy_mod.init_parameters(torch.nn.Sequential(torch.nn.ReLU()), torch.Generator())  # no parameters: fine
+
+
+def test_log_probs_and_sampling_use_the_action_axis_and_only_the_given_generator() -> None:
+    gen = torch.Generator().manual_seed(0)
+    logits = torch.randn(4, 3, 2, 5, generator=gen)
+    actions = torch.randint(0, 5, (4, 3, 2), generator=gen)
+    want = torch.log_softmax(logits, -1).gather(-1, actions[..., None])[..., 0]
+    torch.testing.assert_close(policy_mod.log_probs(logits, actions), want)
+    torch.manual_seed(1)
+    a = policy_mod.sample_actions(logits, torch.Generator().manual_seed(5))
+    torch.manual_seed(2)  # the global RNG plays no part
+    b = policy_mod.sample_actions(logits, torch.Generator().manual_seed(5))
+    assert torch.equal(a, b) and a.shape == (4, 3, 2)
