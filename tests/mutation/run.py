@@ -227,7 +227,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument(
         "--survivors",
         action="store_true",
-        help="rerun only the stored survivors of the modules (after adding tests); killed ones stay counted",
+        help="rerun only the stored survivors not explained in equivalent.json (after adding tests)",
     )
     args = parser.parse_args(argv)
     targets = [t for t in TARGETS if args.only is None or t.module in args.only]
@@ -241,10 +241,21 @@ def main(argv: Sequence[str] | None = None) -> None:
     stored = json.loads(RESULT.read_text()) if RESULT.exists() else {"modules": {}}
     if args.survivors:
         targets = [t for t in targets if t.module in stored["modules"]]
-        keys = {t.module: {s["key"] for s in stored["modules"][t.module]["survivors"]} for t in targets}
-        results = run(targets, args.jobs, keys)
+        # Survivors already explained as equivalent cannot be killed by a test: they are carried over, not rerun.
+        equivalent = json.loads((HERE / "equivalent.json").read_text())
+        kept = {
+            t.module: [x for x in stored["modules"][t.module]["survivors"] if x["key"] in equivalent.get(t.module, {})]
+            for t in targets
+        }
+        keys = {
+            t.module: {x["key"] for x in stored["modules"][t.module]["survivors"]} - {x["key"] for x in kept[t.module]}
+            for t in targets
+        }
+        targets = [t for t in targets if keys[t.module]]
+        results = run(targets, args.jobs, keys) if targets else {}
         for module, new in results.items():
             old = stored["modules"][module]
+            new["survivors"] = sorted(kept[module] + new["survivors"], key=lambda x: (x["line"], x["key"]))
             new["killed"] += old["killed"]
             new["timeouts"] += old["timeouts"]
             new["seconds"] += old["seconds"]

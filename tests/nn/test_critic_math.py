@@ -29,3 +29,14 @@ def test_values_equal_the_agent_by_agent_reference() -> None:
                 parts += [per_agent[j], F.one_hot(actions[..., j], n_actions[j]).float()]
         want = critic.mlps[classes[i]](torch.cat(parts, -1))[..., 0]
         torch.testing.assert_close(values[..., i], want, rtol=1e-5, atol=1e-6)
+
+
+def test_critic_structure_defaults_and_seeded_init() -> None:
+    critic = CentralCritic(SPEC)
+    for mlp in critic.mlps.values():  # per class: Linear-ReLU-Linear-ReLU-Linear, 64 wide by default
+        assert [type(m).__name__ for m in mlp] == ["Linear", "ReLU", "Linear", "ReLU", "Linear"]
+        assert [m.out_features for m in mlp if isinstance(m, torch.nn.Linear)] == [64, 64, 1]
+    assert not any("_idx_" in k for k in critic.state_dict())  # the gather table is rebuilt, never loaded
+    a = CentralCritic(SPEC, 8, generator=torch.Generator().manual_seed(3))
+    b = CentralCritic(SPEC, 8, generator=torch.Generator().manual_seed(3))
+    assert all(torch.equal(p, q) for p, q in zip(a.parameters(), b.parameters()))

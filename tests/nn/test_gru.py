@@ -80,6 +80,9 @@ def test_initialisation_follows_pytorchs_default_schemes() -> None:
     assert 0.8 * limit < float(attn.in_proj_weight.abs().max()) <= limit
     assert torch.equal(attn.in_proj_bias, torch.zeros_like(attn.in_proj_bias))
     assert torch.equal(policy.comm.norm.weight, torch.ones(64)) and torch.equal(policy.comm.norm.bias, torch.zeros(64))
+    assert policy.comm_mode == "attention" and TeamPolicy(SPEC).hidden == 64  # Appendix A: 64 (easy)
+    entropy = policy_mod.entropy(logits := torch.randn(4, 3, 5))
+    torch.testing.assert_close(entropy, -(logits.softmax(-1) * logits.log_softmax(-1)).sum(-1))
     a = TeamPolicy(SPEC, hidden=8, generator=torch.Generator().manual_seed(5))
     b = TeamPolicy(SPEC, hidden=8, generator=torch.Generator().manual_seed(5))
     assert all(torch.equal(p, q) for p, q in zip(a.parameters(), b.parameters()))
