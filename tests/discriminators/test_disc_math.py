@@ -128,6 +128,8 @@ def test_no_optimiser_for_an_untrainable_discriminator_and_the_logit_sign() -> N
 
 
 def test_mixed_default_width_and_its_index_is_not_checkpointed() -> None:
-    disc = make_discriminator("mixed", hetero_spec())  # the hidden default: DESIGN's MLP 64-64
+    from teamgail.discriminators.mixed import MixedDiscriminator
+
+    disc = MixedDiscriminator(hetero_spec())  # its own hidden default: DESIGN's MLP 64-64
     assert all(m.out_features == 64 for mlp in disc.mlps.values() for m in list(mlp)[:-1] if hasattr(m, "out_features"))
     assert not any("_idx_" in k for k in disc.state_dict())  # rebuilt from the spec, never loaded from a file
