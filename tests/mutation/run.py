@@ -18,6 +18,7 @@ import importlib.machinery
 import importlib.util
 import json
 import os
+import shutil
 import signal
 import sys
 import time
@@ -199,6 +200,7 @@ def run(targets: Sequence[Target], parallel: int, only_keys: dict[str, set[str]]
     start = time.monotonic()
     _run_all(jobs, parallel, logs, done)
     print(f"{len(jobs)} mutants in {time.monotonic() - start:.0f} s", flush=True)
+    shutil.rmtree(logs, ignore_errors=True)  # the children's pytest logs (kept when a baseline fails)
     out: dict[str, dict] = {}
     for t in targets:
         mine = [(job, code, sec) for job, code, sec in done.values() if job.target is t]
