@@ -22,6 +22,7 @@ from teamgail.algos.returns import gae, next_values
 from teamgail.algos.rollout import RolloutBuffer
 from teamgail.algos.step import PopulationStep, stack_members
 from teamgail.errors import TeamGailError
+from teamgail.nn.channel import ChannelDraws
 from teamgail.nn.critic import CentralCritic
 from teamgail.nn.policy import TeamPolicy, UnrollOut
 
@@ -98,6 +99,8 @@ class Minibatch(NamedTuple):
     """long [B] segment ids s = k·E + e (segment k of copy e) into the rollout."""
     out: UnrollOut | None = None
     """The policy's ``unroll`` on this minibatch with the current parameters (logits, messages)."""
+    channel: ChannelDraws | None = None
+    """The channel draws the rollout made on these segments ([L, B, ...]; ``prev`` [B, N, M]), replayed exactly."""
 
 
 class ExtraLoss(Protocol):
@@ -158,7 +161,7 @@ def ppo_loss(
     policy: TeamPolicy, critic: CentralCritic, mb: Minibatch, cfg: PPOConfig
 ) -> tuple[Tensor, dict[str, Tensor], Minibatch]:
     """Clipped surrogate + value + entropy loss of a minibatch; returns (loss, detached stats, mb with ``out``)."""
-    out = policy.unroll(mb.obs, mb.h0, mb.starts)
+    out = policy.unroll(mb.obs, mb.h0, mb.starts, mb.channel)
     logp_all = F.log_softmax(out.logits, dim=-1)
     logp = logp_all.gather(-1, mb.actions.unsqueeze(-1)).squeeze(-1)
     log_ratio = logp - mb.old_logp
@@ -214,7 +217,13 @@ def _minibatch(seg: dict[str, Any], adv: Tensor, ret: Tensor, idx: Tensor) -> Mi
         starts=seg["starts"][:, idx],
         h0=seg["h0"][idx],
         segments=idx,
+        channel=ChannelDraws(*(_pick(x, idx, i) for i, x in enumerate(seg["channel"]))),
     )
+
+
+def _pick(x: Tensor | None, idx: Tensor, field: int) -> Tensor | None:
+    """Segments ``idx`` of one channel-draw field: [L, S, ...] (noise, hear) or [S, ...] (prev, field 2)."""
+    return None if x is None else (x[idx] if field == 2 else x[:, idx])
 
 
 def _segments(buf: RolloutBuffer) -> dict[str, Any]:
@@ -225,7 +234,16 @@ def _segments(buf: RolloutBuffer) -> dict[str, Any]:
         "old_logp": to_segments(buf.logp, length),
         "starts": to_segments(buf.starts, length),
         "h0": buf.h_seg.reshape(-1, *buf.h_seg.shape[2:]),  # [S, N, H], same s = k·E + e order
+        "channel": _channel_segments(buf),
     }
+
+
+def _channel_segments(buf: RolloutBuffer) -> ChannelDraws:
+    """The rollout's channel draws cut like its observations (every field None on the perfect channel)."""
+    d = buf.channel_draws()
+    cut = [None if x is None else to_segments(x, buf.segment_length) for x in (d.noise, d.hear)]
+    prev = None if d.prev is None else d.prev.reshape(-1, *d.prev.shape[2:])  # [S, N, M], like h0
+    return ChannelDraws(cut[0], cut[1], prev)
 
 
 def ppo_update(

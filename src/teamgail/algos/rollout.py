@@ -4,7 +4,9 @@ The GRU state is carried across rollouts (``RolloutCarry``) and zeroed at episod
 policy itself (``reset`` flags). The state at the start of every L-step segment is stored so PPO
 can restart truncated-BPTT segments from it and reproduce the behaviour log-probs exactly.
 Truncated copies get their final observation stored together with actions sampled there, so the
-critic of any later epoch can bootstrap them (terminated copies need no bootstrap).
+critic of any later epoch can bootstrap them (terminated copies need no bootstrap). On a constrained
+channel (``policy.channel``) every step's channel draws are stored too, and with delay 1 the message
+sent before each segment, so PPO replays exactly what the team heard.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from torch import Tensor
 
 from teamgail.envs.base import BatchedEnv
 from teamgail.errors import TeamGailError
+from teamgail.nn.channel import ChannelDraws, draw
 from teamgail.nn.policy import TeamPolicy, log_probs, sample_actions
 
 
@@ -30,12 +33,16 @@ class RolloutCarry:
     """[E, N, H] GRU states after the last step (not yet reset for copies that just finished)."""
     starts: Tensor
     """bool [E]: the observation in ``obs`` is the first of an episode."""
+    messages: Tensor | None = None
+    """[E, N, M] messages sent at the last step (delay 1 delivers them next; None on a channel without delay)."""
 
 
 def start_carry(env: BatchedEnv, policy: TeamPolicy, seed: int | None) -> RolloutCarry:
-    """Reset every copy (seeding the env) and start from zero GRU states."""
+    """Reset every copy (seeding the env) and start from zero GRU states (and no messages in flight)."""
     obs = env.reset(seed)
-    return RolloutCarry(obs, policy.initial_state(env.num_envs), torch.ones(env.num_envs, dtype=torch.bool))
+    e = env.num_envs
+    prev = torch.zeros(e, env.spec.n_agents, policy.message_dim) if policy.channel.delay else None
+    return RolloutCarry(obs, policy.initial_state(e), torch.ones(e, dtype=torch.bool), prev)
 
 
 @dataclass(frozen=True)
@@ -72,6 +79,16 @@ class RolloutBuffer:
     """bool [D] whether each of them terminated (task completed)."""
     segment_length: int
     """L, steps per truncated-BPTT segment."""
+    channel_noise: Tensor | None = None
+    """[T, E, N, M] the channel's standard normal draws at each step (None: no noise)."""
+    channel_hear: Tensor | None = None
+    """bool [T, E, N, N] who heard whom at each step (drop and range; None: everyone)."""
+    m_seg: Tensor | None = None
+    """[T // L, E, N, M] messages sent just before each segment start (delay 1; None without delay)."""
+
+    def channel_draws(self) -> ChannelDraws:
+        """The rollout's channel draws [T, E, ...] (``prev`` per segment [T // L, E, N, M]; fields None when off)."""
+        return ChannelDraws(self.channel_noise, self.channel_hear, self.m_seg)
 
     @property
     def done(self) -> Tensor:
@@ -120,16 +137,35 @@ def collect_rollout(
     truncated = torch.empty(steps, n_envs, dtype=torch.bool)
     starts_buf = torch.empty(steps, n_envs, dtype=torch.bool)
     h_seg = torch.empty(steps // seg, n_envs, n, policy.hidden)
+    channel, m_dim = policy.channel, policy.message_dim
+    noise_buf = torch.empty(steps, n_envs, n, m_dim) if channel.noise > 0 else None
+    hear_buf = torch.empty(steps, n_envs, n, n, dtype=torch.bool) if channel.masks else None
+    m_seg = torch.empty(steps // seg, n_envs, n, m_dim) if channel.delay else None
     final_obs: dict[str, list[Tensor]] = {c.name: [] for c in spec.classes}
     final_actions: list[Tensor] = []
     lengths: list[np.ndarray] = []
     success: list[np.ndarray] = []
-    obs, h, starts = carry.obs, carry.h, carry.starts
+    obs, h, starts, prev = carry.obs, carry.h, carry.starts, carry.messages
+    if channel.delay and prev is None:  # a carry from a run without delay: nothing in flight yet
+        prev = torch.zeros(n_envs, n, m_dim)
+
+    def draws(o: dict[str, np.ndarray], before: Tensor | None) -> ChannelDraws | None:
+        return None if channel.perfect else draw(channel, o, spec, m_dim, generator)._replace(prev=before)
+
     for t in range(steps):
         o = _tensors(obs)
         if t % seg == 0:
             h_seg[t // seg] = h
-        out = policy.step(o, h, starts)
+            if m_seg is not None:
+                m_seg[t // seg] = prev
+        d = draws(obs, prev)
+        out = policy.step(o, h, starts, d)
+        if d is not None:
+            if noise_buf is not None:
+                noise_buf[t] = d.noise
+            if hear_buf is not None:
+                hear_buf[t] = d.hear
+        prev = out.messages if channel.delay else None
         a = sample_actions(out.logits, generator)
         for k, v in o.items():
             obs_buf[k][t] = v
@@ -147,14 +183,15 @@ def collect_rollout(
                 # The final obs continues the episode (no reset): actions for the critic's bootstrap input.
                 idx = torch.from_numpy(res.done_idx[cut])
                 fo = {k: torch.from_numpy(v[cut]) for k, v in res.final_obs.items()}
-                fout = policy.step(fo, h[idx], torch.zeros(len(idx), dtype=torch.bool))
+                fd = draws({k: v[cut] for k, v in res.final_obs.items()}, None if prev is None else prev[idx])
+                fout = policy.step(fo, h[idx], torch.zeros(len(idx), dtype=torch.bool), fd)
                 final_actions.append(sample_actions(fout.logits, generator))
                 for k, v in fo.items():
                     final_obs[k].append(v)
         starts = torch.from_numpy(res.terminated | res.truncated)
         obs = res.obs
     last = _tensors(obs)
-    last_actions = sample_actions(policy.step(last, h, starts).logits, generator)
+    last_actions = sample_actions(policy.step(last, h, starts, draws(obs, prev)).logits, generator)
     buf = RolloutBuffer(
         obs=obs_buf,
         actions=actions,
@@ -174,5 +211,8 @@ def collect_rollout(
         episode_length=np.concatenate(lengths) if lengths else np.zeros(0, dtype=np.int64),
         episode_success=np.concatenate(success) if success else np.zeros(0, dtype=bool),
         segment_length=seg,
+        channel_noise=noise_buf,
+        channel_hear=hear_buf,
+        m_seg=m_seg,
     )
-    return buf, RolloutCarry(obs, h, starts)
+    return buf, RolloutCarry(obs, h, starts, prev)

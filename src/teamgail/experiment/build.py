@@ -61,6 +61,7 @@ def build_policy(cfg: TrainConfig, env: BatchedEnv, generator: torch.Generator) 
         message_dim=cfg.model.message_dim,
         share_within_class=cfg.model.share_within_class,
         generator=generator,
+        channel=cfg.channel,
     )
 
 

@@ -51,6 +51,8 @@ def learner_state(learner: Learner) -> dict[str, Any]:
         "carry_obs": {k: torch.from_numpy(np.array(v)) for k, v in learner.carry.obs.items()},
         "carry_h": learner.carry.h.clone(),
         "carry_starts": learner.carry.starts.clone(),
+        # Messages in flight on a delay-1 channel (None otherwise), so a resumed run hears what it would have.
+        "carry_messages": None if learner.carry.messages is None else learner.carry.messages.clone(),
     }
 
 
@@ -71,7 +73,10 @@ def restore_learner(learner: Learner, state: dict[str, Any]) -> None:
         if learner.env.restorable:
             learner.env.set_state({k: v.numpy().copy() for k, v in state["env_state"].items()})
             learner.carry = RolloutCarry(
-                {k: v.numpy().copy() for k, v in state["carry_obs"].items()}, state["carry_h"], state["carry_starts"]
+                {k: v.numpy().copy() for k, v in state["carry_obs"].items()},
+                state["carry_h"],
+                state["carry_starts"],
+                state.get("carry_messages"),
             )
         else:  # a user's simulator: fresh episodes, seeded from the saved env generator (repeatable resumes)
             learner.carry = start_carry(learner.env, learner.policy, int(learner.env.rng.integers(2**31)))

@@ -1,4 +1,9 @@
-"""Evaluating a team policy: mean steps per episode (the thesis metric) and success rate over fresh episodes."""
+"""Evaluating a team policy: mean steps per episode (the thesis metric) and success rate over fresh episodes.
+
+Evaluation has its own channel (``channel``; default the perfect one), whatever the policy was trained
+under, so a team trained clean can be tested noisy and the converse; its draws come from the
+controller's own generator.
+"""
 
 from __future__ import annotations
 
@@ -10,7 +15,8 @@ import torch
 from teamgail.envs.base import BatchedEnv, Obs
 from teamgail.experts.base import TeamController
 from teamgail.experts.evaluate import EpisodeStats, episode_quota, run_episodes
-from teamgail.nn.policy import StepOut, TeamPolicy
+from teamgail.nn.channel import ChannelConfig, ChannelDraws, draw
+from teamgail.nn.policy import StepOut, TeamPolicy, use_channel
 
 
 class PolicyController(TeamController):
@@ -18,14 +24,22 @@ class PolicyController(TeamController):
 
     name = "policy"
 
-    def __init__(self, policy: TeamPolicy, num_envs: int, seed: int, greedy: bool = False) -> None:
+    def __init__(
+        self, policy: TeamPolicy, num_envs: int, seed: int, greedy: bool = False, channel: ChannelConfig | None = None
+    ) -> None:
         super().__init__(policy.spec, num_envs, np.random.default_rng(seed))
         self.policy, self.greedy = policy, greedy
+        self.channel = channel or ChannelConfig()
+        """The channel the team talks over here (the perfect one unless given)."""
         self.generator = torch.Generator().manual_seed(seed)
         self.h = policy.initial_state(num_envs)
         self.starts = torch.ones(num_envs, dtype=torch.bool)
+        self.prev = torch.zeros(num_envs, policy.spec.n_agents, policy.message_dim)
+        """Messages sent at the last step (what a delay-1 channel delivers next)."""
         self.last: StepOut | None = None
         """The policy's output at the latest ``act`` (messages included)."""
+        self.draws: ChannelDraws | None = None
+        """The channel draws of the latest ``act`` (None on the perfect channel)."""
 
     def reset(self, idx: np.ndarray) -> None:
         """Copies ``idx`` start a new episode: their GRU state is zeroed at the next step."""
@@ -34,8 +48,19 @@ class PolicyController(TeamController):
     @torch.no_grad()
     def act(self, obs: Obs) -> np.ndarray:
         """Sampled (or greedy) joint actions [E, N] for observations {class: [E, N_c, O_c]}."""
-        out = self.policy.step({k: torch.from_numpy(v) for k, v in obs.items()}, self.h, self.starts)
-        self.h, self.starts, self.last = out.h, torch.zeros_like(self.starts), out
+        ch = self.channel
+        d = None
+        if not ch.perfect:
+            d = draw(ch, obs, self.policy.spec, self.policy.message_dim, self.generator)._replace(prev=self.prev)
+        with use_channel(self.policy, ch):
+            out = self.policy.step({k: torch.from_numpy(v) for k, v in obs.items()}, self.h, self.starts, d)
+        self.h, self.starts, self.last, self.prev, self.draws = (
+            out.h,
+            torch.zeros_like(self.starts),
+            out,
+            out.messages,
+            d,
+        )
         if self.greedy:
             return out.logits.argmax(-1).numpy()
         probs = torch.softmax(out.logits, dim=-1).reshape(-1, out.logits.shape[-1])
@@ -55,9 +80,16 @@ class RecordingController(PolicyController):
     """
 
     def __init__(
-        self, policy: TeamPolicy, num_envs: int, seed: int, episodes: int, record: StepRecorder, greedy: bool = False
+        self,
+        policy: TeamPolicy,
+        num_envs: int,
+        seed: int,
+        episodes: int,
+        record: StepRecorder,
+        greedy: bool = False,
+        channel: ChannelConfig | None = None,
     ) -> None:
-        super().__init__(policy, num_envs, seed, greedy)
+        super().__init__(policy, num_envs, seed, greedy, channel)
         self.record, self.quota = record, episode_quota(episodes, num_envs)
         self.count = np.full(num_envs, -1)  # episodes each copy has started, minus one
         self.episode = np.full(num_envs, -1)
@@ -88,18 +120,20 @@ def evaluate_policy(
     seed: int,
     greedy: bool = False,
     record: StepRecorder | None = None,
+    channel: ChannelConfig | None = None,
 ) -> EpisodeStats:
     """Play ``episodes`` fresh episodes on ``env`` (reset with ``seed``); the policy is left unchanged.
 
-    ``record``: every evaluated step is also handed to it (``RecordingController``), for analyses.
+    ``record``: every evaluated step is also handed to it (``RecordingController``), for analyses;
+    ``channel``: the channel the team talks over (None: the perfect one).
     """
     was_training = policy.training
     policy.eval()
     try:
         if record is None:
-            ctrl = PolicyController(policy, env.num_envs, seed, greedy)
+            ctrl = PolicyController(policy, env.num_envs, seed, greedy, channel)
         else:
-            ctrl = RecordingController(policy, env.num_envs, seed, episodes, record, greedy)
+            ctrl = RecordingController(policy, env.num_envs, seed, episodes, record, greedy, channel)
         return run_episodes(env, ctrl, episodes, seed)
     finally:
         policy.train(was_training)

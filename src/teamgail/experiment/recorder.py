@@ -122,7 +122,9 @@ def evaluate(cfg: TrainConfig, learner: Learner, iteration: int) -> dict[str, fl
     """Evaluate on fresh copies seeded from (seed, iteration), so training's generators are untouched."""
     eval_seed = 1_000_003 * (cfg.seed + 1) + iteration
     env = build_env(cfg, min(cfg.eval_episodes, 100), eval_seed)
-    stats = evaluate_policy(learner.policy, env, cfg.eval_episodes, eval_seed, greedy=cfg.eval_greedy)
+    stats = evaluate_policy(
+        learner.policy, env, cfg.eval_episodes, eval_seed, greedy=cfg.eval_greedy, channel=cfg.eval_channel
+    )
     return {
         "eval_mean_steps": stats.mean,
         "eval_std_steps": stats.std,

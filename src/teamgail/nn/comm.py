@@ -3,7 +3,9 @@
 Every module maps ``h [..., N, H]`` (the agents' new GRU states) and ``m [..., N, M]`` (their
 messages of the same time step) to ``z [..., N, D]``, the input of each agent's action head.
 Messages are used in the step they are sent and stay in the autograd graph, so the loss of agent
-j reaches agent i's encoder and GRU (the "differentiable channel" of §4.1).
+j reaches agent i's encoder and GRU (the "differentiable channel" of §4.1). An optional ``hear``
+mask bool [..., N, N] (receiver i hears sender j; ``teamgail.nn.channel``) silences messages that
+were dropped or sent out of range; without it the modules compute exactly what they always did.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ class NoComm(nn.Module):
         super().__init__()
         self.out_dim = hidden
 
-    def forward(self, h: Tensor, m: Tensor) -> Tensor:
+    def forward(self, h: Tensor, m: Tensor, hear: Tensor | None = None) -> Tensor:
         """h [..., N, H], m [..., N, M] -> z = h [..., N, H]."""
         return h
 
@@ -40,9 +42,12 @@ class ConcatComm(nn.Module):
         table = [[j for j in range(n_agents) if j != i] for i in range(n_agents)]
         self.register_buffer("others", torch.tensor(table, dtype=torch.long).reshape(n_agents, n_agents - 1), False)
 
-    def forward(self, h: Tensor, m: Tensor) -> Tensor:
-        """h [..., N, H], m [..., N, M] -> z [..., N, H + (N-1)·M]."""
+    def forward(self, h: Tensor, m: Tensor, hear: Tensor | None = None) -> Tensor:
+        """h [..., N, H], m [..., N, M] (hear bool [..., N, N]) -> z [..., N, H + (N-1)·M]."""
         received = m[..., self.others, :]  # [..., N, N-1, M]
+        if hear is not None:  # an unheard message is an all-zero slot
+            heard = torch.gather(hear, -1, self.others.expand(*hear.shape[:-1], -1))  # [..., N, N-1]
+            received = received * heard.unsqueeze(-1).to(received.dtype)
         return torch.cat([h, received.flatten(-2)], dim=-1)
 
 
@@ -59,13 +64,27 @@ class AttentionComm(nn.Module):
         self.attn = nn.MultiheadAttention(hidden, heads, kdim=message_dim, vdim=message_dim, batch_first=True)
         self.norm = nn.LayerNorm(hidden)
 
-    def forward(self, h: Tensor, m: Tensor) -> Tensor:
-        """h [..., N, H], m [..., N, M] -> z [..., N, H]."""
+    def forward(self, h: Tensor, m: Tensor, hear: Tensor | None = None) -> Tensor:
+        """h [..., N, H], m [..., N, M] (hear bool [..., N, N]) -> z [..., N, H]."""
         lead = h.shape[:-2]
         q = h.reshape(-1, *h.shape[-2:])
         kv = m.reshape(-1, *m.shape[-2:])
-        a, _ = self.attn(q, kv, kv, need_weights=False)
+        a, _ = self.attn(q, kv, kv, need_weights=False, attn_mask=self._mask(hear))
         return self.norm(q + torch.relu(a)).reshape(*lead, *h.shape[-2:])
+
+    def weights(self, h: Tensor, m: Tensor, hear: Tensor | None = None) -> Tensor:
+        """Attention weights [..., N, N] (receiver i over senders j, averaged over heads), for drawing them."""
+        q, kv = h.reshape(-1, *h.shape[-2:]), m.reshape(-1, *m.shape[-2:])
+        _, w = self.attn(q, kv, kv, need_weights=True, attn_mask=self._mask(hear))
+        return w.reshape(*h.shape[:-2], h.shape[-2], m.shape[-2])
+
+    def _mask(self, hear: Tensor | None) -> Tensor | None:
+        """Additive attention mask [B·heads, N, N]: a large finite negative where unheard (never on the diagonal)."""
+        if hear is None:
+            return None
+        flat = hear.reshape(-1, *hear.shape[-2:])
+        mask = (~flat).to(torch.float32) * -1e9
+        return mask.repeat_interleave(self.attn.num_heads, dim=0)
 
 
 def make_comm(mode: str, n_agents: int, hidden: int, message_dim: int) -> NoComm | ConcatComm | AttentionComm:

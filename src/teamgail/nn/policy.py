@@ -4,6 +4,10 @@ Agent i of class c: ``x_i = ReLU(W_enc^c o_i)``, ``h_i = GRU^c(x_i, h_i)``, mess
 (or ``P^c h_i`` with ``message_dim`` set), ``z = comm(h, m)`` (see ``teamgail.nn.comm``), logits
 ``= W_head^c z_i``. Agents are always in the canonical order of the TeamSpec (never shuffled).
 
+A constrained channel (``channel``, a ``ChannelConfig``; ``teamgail.nn.channel``) changes what the
+comm module receives; its per-step random draws come in as tensors (``ChannelDraws``), never drawn
+here, so the forward stays vmap-safe and a rollout's draws replay exactly in PPO.
+
 Logits format: one padded tensor ``[..., N, A_max]``. Entries ``a >= n_actions`` of an agent's
 class hold ``MASK_FILL`` (a large *finite* negative), so they get probability exactly 0 while
 ``log_softmax`` and ``p · log p`` stay finite (0 · -1e9 = 0, whereas 0 · -inf is NaN).
@@ -12,7 +16,8 @@ class hold ``MASK_FILL`` (a large *finite* negative), so they get probability ex
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from functools import partial
 from typing import NamedTuple, cast
 
@@ -20,6 +25,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from teamgail.nn.channel import ChannelConfig, ChannelDraws, delayed, transmit
 from teamgail.nn.comm import make_comm
 from teamgail.spaces import TeamSpec
 
@@ -35,7 +41,7 @@ class StepOut(NamedTuple):
     h: Tensor
     """[B, N, H] new GRU states."""
     messages: Tensor
-    """[B, N, M] messages sent (and consumed) in this step."""
+    """[B, N, M] messages sent in this step (on the perfect channel also the ones consumed)."""
 
 
 class UnrollOut(NamedTuple):
@@ -162,11 +168,14 @@ class TeamPolicy(nn.Module):
         message_dim: int | None = None,
         share_within_class: bool = True,
         generator: torch.Generator | None = None,
+        channel: ChannelConfig | None = None,
     ) -> None:
         """``comm``: none | concat | attention; ``message_dim`` None sends ``m_i = h_i`` (M = H);
-        ``generator`` re-draws the initial parameters from it (deterministic runs without the global RNG)."""
+        ``generator`` re-draws the initial parameters from it (deterministic runs without the global RNG);
+        ``channel``: the constraints of the channel (None: the perfect one; swap it with ``use_channel``)."""
         super().__init__()
         self.spec = spec
+        self.channel = channel or ChannelConfig()
         self.hidden = hidden
         self.comm_mode = comm
         self.message_dim = hidden if message_dim is None else message_dim
@@ -188,6 +197,15 @@ class TeamPolicy(nn.Module):
         if generator is not None:
             init_parameters(self, generator)
 
+    @property
+    def channel(self) -> ChannelConfig:
+        """The constraints of the channel the forward applies (the perfect one by default)."""
+        return self._channel
+
+    @channel.setter
+    def channel(self, cfg: ChannelConfig) -> None:
+        self._channel, self._perfect = cfg, cfg.perfect  # one plain bool for the hot path (and torch.compile)
+
     def _groups(self) -> list[_ClassGroup]:
         """The class groups in ``spec.classes`` order (ModuleDict's values are typed as plain Modules)."""
         return [cast(_ClassGroup, self.groups[name]) for name in self._names]
@@ -196,10 +214,25 @@ class TeamPolicy(nn.Module):
         """Zero GRU states h [B, N, H]."""
         return torch.zeros(batch, self.spec.n_agents, self.hidden)
 
-    def _readout(self, h: Tensor, groups: list[_ClassGroup]) -> tuple[Tensor, Tensor]:
+    def sent(self, h: Tensor) -> Tensor:
+        """The messages m [..., N, M] of whole-team states h [..., N, H]."""
+        return torch.cat([g.map(_message, h[..., sl, :]) for g, sl in zip(self._groups(), self._slices)], dim=-2)
+
+    def received(self, m: Tensor, draws: ChannelDraws | None, delivered: Tensor | None) -> Tensor:
+        """What the channel delivers of the sent messages m [..., N, M] (``delivered``: the delayed ones, delay 1)."""
+        if self._perfect or draws is None:
+            return m
+        return transmit(self.channel, m if delivered is None else delivered, draws.noise)
+
+    def _readout(
+        self, h: Tensor, groups: list[_ClassGroup], draws: ChannelDraws | None = None, delivered: Tensor | None = None
+    ) -> tuple[Tensor, Tensor]:
         """Messages, comm and heads of whole-team states h [..., N, H] -> (logits [..., N, A_max], m [..., N, M])."""
         m = torch.cat([g.map(_message, h[..., sl, :]) for g, sl in zip(groups, self._slices)], dim=-2)
-        z = self.comm(h, m)
+        if self._perfect or draws is None:
+            z = self.comm(h, m)  # the thesis' channel: exactly the computation of a policy without channel options
+        else:
+            z = self.comm(h, self.received(m, draws, delivered), draws.hear)
         logits = []
         for g, sl, c in zip(groups, self._slices, self.spec.classes):
             lc = g.map(_head, z[..., sl, :])
@@ -208,22 +241,35 @@ class TeamPolicy(nn.Module):
             logits.append(lc)
         return torch.cat(logits, dim=-2), m
 
-    def step(self, obs: dict[str, Tensor], h: Tensor, reset: Tensor) -> StepOut:
-        """One whole-team step: obs {class: [B, N_c, O_c]}, h [B, N, H], reset bool [B] (h zeroed first)."""
-        h = h * (~reset).to(h.dtype)[:, None, None]
+    def step(self, obs: dict[str, Tensor], h: Tensor, reset: Tensor, draws: ChannelDraws | None = None) -> StepOut:
+        """One whole-team step: obs {class: [B, N_c, O_c]}, h [B, N, H], reset bool [B] (h zeroed first).
+
+        ``draws``: this step's channel draws (None: the perfect channel, whatever ``channel`` says, e.g.
+        for BC on demonstrations, which carry none); with delay 1 ``prev`` holds the messages of the
+        step before (zeroed here where ``reset``).
+        """
+        keep = (~reset).to(h.dtype)[:, None, None]
+        h = h * keep
         groups = self._groups()
         new = [
             g.map(_recur, g.map(_encode, obs[name]), h[:, sl]) for name, g, sl in zip(self._names, groups, self._slices)
         ]
         h_new = torch.cat(new, dim=1)
-        logits, m = self._readout(h_new, groups)
+        delivered = None
+        if self.channel.delay and draws is not None:
+            assert draws.prev is not None, "delay 1 needs the previous messages (draws.prev)"
+            delivered = draws.prev * keep
+        logits, m = self._readout(h_new, groups, draws, delivered)
         return StepOut(logits, h_new, m)
 
-    def unroll(self, obs_seq: dict[str, Tensor], h0: Tensor, starts: Tensor) -> UnrollOut:
+    def unroll(
+        self, obs_seq: dict[str, Tensor], h0: Tensor, starts: Tensor, draws: ChannelDraws | None = None
+    ) -> UnrollOut:
         """L steps from h0 [B, N, H]: obs_seq {class: [L, B, N_c, O_c]}, starts bool [L, B] (h zeroed there).
 
         Equal to L calls of ``step``; the encoders and the readout run once over all L steps
-        because only the GRU is sequential.
+        because only the GRU is sequential. ``draws``: the segment's channel draws ([L, B, ...];
+        ``prev`` [B, N, M] the message sent before its first step, carried like h0).
         """
         groups = self._groups()
         gis = [g.map(_gates_in, g.map(_encode, obs_seq[name])) for name, g in zip(self._names, groups)]
@@ -236,5 +282,22 @@ class TeamPolicy(nn.Module):
                 hs[k] = g.map(_recur_gates, gis[k][t], hs[k] * keep[t])
                 outs[k].append(hs[k])
         h_seq = torch.cat([torch.stack(o) for o in outs], dim=2)  # [L, B, N, H]
-        logits, m = self._readout(h_seq, groups)
+        if not self.channel.delay or draws is None:
+            logits, m = self._readout(h_seq, groups, draws)
+            return UnrollOut(logits, m, torch.cat(hs, dim=1))
+        assert draws.prev is not None, "delay 1 needs the previous messages (draws.prev)"
+        m = self.sent(h_seq)  # the step t+1 receives m[t], in the graph within the segment (as h is)
+        logits, _ = self._readout(h_seq, groups, draws, delayed(draws.prev, m, keep[:, :, 0, 0]))
         return UnrollOut(logits, m, torch.cat(hs, dim=1))
+
+
+@contextmanager
+def use_channel(policy: TeamPolicy, channel: ChannelConfig) -> Iterator[TeamPolicy]:
+    """The policy with ``channel`` in place of its own while the block runs (e.g. evaluating a clean-trained team
+    under noise); its parameters are untouched."""
+    before = policy.channel
+    policy.channel = channel
+    try:
+        yield policy
+    finally:
+        policy.channel = before
