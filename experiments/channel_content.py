@@ -37,119 +37,39 @@ from __future__ import annotations
 
 import argparse
 import json
-from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
+# The recording and the targets live in the library (``teamgail probe`` uses them too).
+from teamgail.analysis.probe import (
+    TRAIN_SHARE,
+    Record,
+    one_hot,
+    rollout_record,
+    sees_target,
+    speaker,
+    target_xy,
+    with_history,
+)
 from teamgail.atomic import write_text
 from teamgail.data.dataset import Demonstrations
-from teamgail.envs.comm import VOCAB, split_actions
 from teamgail.errors import TeamGailError
-from teamgail.experiment.build import build_env, demo_spec
-from teamgail.experiment.config import TrainConfig
-from teamgail.experiment.evaluate import evaluate_policy
+from teamgail.experiment.build import demo_spec
 from teamgail.experiment.replay import load_run_policy
 from teamgail.experiment.run import demonstrations
 from teamgail.experiment.shared import data_dir
-from teamgail.nn.policy import StepOut, TeamPolicy
 from teamgail.spaces import TeamSpec
+
+__all__ = ["Record", "one_hot", "rollout_record", "sees_target", "speaker", "target_xy", "with_history"]
 
 if TYPE_CHECKING:  # sklearn is imported where the decoder is fitted
     from sklearn.pipeline import Pipeline
 
-TARGETS = ("prey", "fire")
-"""Vision channels that mark what the blind agents must reach (ENVS.md §2–4)."""
-PCA_DIMS, TRAIN_SHARE = 64, 0.7
-
-
-@dataclass(frozen=True)
-class Record:
-    """Steps of whole episodes, each episode's steps contiguous and in time order: what the speakers said,
-    where the target was, whether they had seen it."""
-
-    features: np.ndarray
-    """float32 [S, F]: the speakers' messages at each step (one-hot symbols or message vectors)."""
-    target: np.ndarray
-    """float64 [S, 2]: the target's (x, y) at each step (the prey's cell, the burning cells' centroid)."""
-    episode: np.ndarray
-    """int64 [S]: the episode each step belongs to."""
-    seen: np.ndarray
-    """bool [S]: some speaker has had the target in its window at this step or before, in this episode."""
-    positions: np.ndarray
-    """float32 [S, 2K]: the speakers' own normalised positions (the reference: what a channel says for free)."""
-
-
-def speaker(spec: TeamSpec) -> tuple[str, str]:
-    """(the sighted class that sees the target, the target's vision channel) of ``spec``'s env."""
-    for cls in spec.classes:
-        for target in TARGETS:
-            if target in cls.channels:
-                return cls.name, target
-    raise TeamGailError(
-        f"channel_content needs an env whose sighted agents see a {' or '.join(TARGETS)} (pp, pcp, fc), "
-        f"not {spec.env_id}."
-    )
-
-
-def sees_target(spec: TeamSpec, obs: np.ndarray) -> np.ndarray:
-    """bool [...]: the target is in the speaker's window, from its observations ``obs`` [..., 2 + C·W² (+ heard)]."""
-    name, target = speaker(spec)
-    cls = spec.cls(name)
-    w2 = cls.window**2
-    start = 2 + cls.channels.index(target) * w2
-    return obs[..., start : start + w2].max(-1) > 0
-
-
-def target_xy(state: dict[str, np.ndarray], size: int) -> np.ndarray:
-    """float64 [E, 2]: the prey's (x, y), or the centroid of the burning cells (NaN where none burns)."""
-    if "prey" in state:
-        cell = state["prey"]  # flat y·N + x
-        return np.stack([cell % size, cell // size], 1).astype(np.float64)
-    burning = state["burning"].reshape(-1, size, size).astype(np.float64)  # [E, y, x]
-    count = burning.sum((1, 2))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        x = (burning.sum(1) * np.arange(size)).sum(1) / count
-        y = (burning.sum(2) * np.arange(size)).sum(1) / count
-    return np.stack([x, y], 1)
-
-
-def one_hot(symbols: np.ndarray, vocab: int = VOCAB) -> np.ndarray:
-    """float32 [..., K·V]: the one-hot of int symbols [..., K], concatenated over the last axis."""
-    return (symbols[..., None] == np.arange(vocab)).astype(np.float32).reshape(*symbols.shape[:-1], -1)
-
-
-@torch.no_grad()
-def rollout_record(policy: TeamPolicy, cfg: TrainConfig, episodes: int, seed: int, copies: int = 50) -> Record:
-    """Play ``episodes`` fresh episodes with ``policy`` (sampled actions) and record every step's messages."""
-    env = build_env(cfg, min(copies, episodes), seed)
-    spec = env.spec
-    name = speaker(spec)[0]
-    sl, discrete = policy.spec.class_slices[name], cfg.comm_channel == "discrete"
-    steps: list[tuple[np.ndarray, ...]] = []
-    seen = np.zeros(env.num_envs, bool)
-    last_episode = np.full(env.num_envs, -1)
-
-    def record(obs: dict, actions: np.ndarray, out: StepOut, episode: np.ndarray, rows: np.ndarray) -> None:
-        seen[episode != last_episode] = False  # a new episode in that copy
-        last_episode[:] = episode
-        seen[:] |= sees_target(spec, obs[name]).any(-1)
-        target = target_xy(env.state, spec.grid_size)  # a discrete-comm wrapper shares the env's state
-        if discrete:
-            feats = one_hot(split_actions(actions[:, sl])[1])
-        else:
-            feats = out.messages[:, sl].reshape(len(actions), -1).numpy()
-        pos = obs[name][..., :2].reshape(len(actions), -1)
-        steps.append((feats[rows].astype(np.float32), target[rows], episode[rows], seen[rows], pos[rows]))
-
-    # Each copy plays its quota of episodes: "the first M to finish" would favour short ones.
-    evaluate_policy(policy, env, episodes, seed, record=record)
-    feats, target, episode, seen_all, pos = (np.concatenate(x) for x in zip(*steps))
-    rows = np.flatnonzero(np.isfinite(target).all(1))
-    rows = rows[np.argsort(episode[rows], kind="stable")]  # episode by episode, each in time order
-    return Record(feats[rows], target[rows], episode[rows], seen_all[rows], pos[rows])
+PCA_DIMS = 64
+"""Wide message vectors are reduced to this many principal components before the trees."""
 
 
 def kmeans_record(demos: Demonstrations, spec: TeamSpec) -> Record:
@@ -175,17 +95,6 @@ def kmeans_record(demos: Demonstrations, spec: TeamSpec) -> Record:
     pos = np.concatenate([demos.obs[m.agent_ids[i]][:, :2] for i in cols], 1)
     rows = ok[episode]
     return Record(feats[rows], xy[episode, 0][rows], episode[rows], seen[rows], pos[rows])
-
-
-def with_history(features: np.ndarray, episode: np.ndarray, k: int) -> np.ndarray:
-    """[S, k·F]: each step's features and those of its k-1 previous steps in the same episode (zeros before it)."""
-    out = [features]
-    for lag in range(1, k):
-        shifted = np.zeros_like(features)
-        shifted[lag:] = features[:-lag]
-        shifted[np.flatnonzero(np.r_[np.ones(lag, bool), episode[lag:] != episode[:-lag]])] = 0.0
-        out.append(shifted)
-    return np.concatenate(out, 1)
 
 
 def fit_decoder(x: np.ndarray, xy: np.ndarray, seed: int) -> list[Pipeline]:

@@ -9,6 +9,7 @@ from typing import Literal
 import torch
 
 from teamgail.atomic import write_text
+from teamgail.envs.registry import is_user_env
 from teamgail.errors import TeamGailError
 from teamgail.experiment.build import build_env, build_policy
 from teamgail.experiment.checkpoint import CheckpointError, load_checkpoint
@@ -16,6 +17,7 @@ from teamgail.experiment.config import TrainConfig, load_config, resolve
 from teamgail.experiment.evaluate import PolicyController, evaluate_policy
 from teamgail.experiment.shared import data_dir
 from teamgail.experts.evaluate import EpisodeStats
+from teamgail.nn.channel import ChannelConfig, check_channel_for
 from teamgail.nn.policy import TeamPolicy
 
 Which = Literal["latest", "best"]
@@ -52,21 +54,39 @@ def load_run_policy(run_dir: Path, checkpoint: Which = "latest") -> tuple[TeamPo
     return policy, cfg
 
 
+def checked_channel(cfg: TrainConfig, channel: ChannelConfig | None) -> ChannelConfig:
+    """The channel to evaluate a run of ``cfg`` on (None: the perfect one), refused where the run has none."""
+    channel = channel or ChannelConfig()
+    check_channel_for(channel, "channel", cfg.method, cfg.comm_channel, cfg.model.comm, is_user_env(cfg.env))
+    return channel
+
+
 def evaluate_run(
-    run_dir: Path, episodes: int, seed: int, greedy: bool = False, checkpoint: Which = "latest"
+    run_dir: Path,
+    episodes: int,
+    seed: int,
+    greedy: bool = False,
+    checkpoint: Which = "latest",
+    channel: ChannelConfig | None = None,
 ) -> EpisodeStats:
-    """Evaluate the run's latest (or best) checkpoint over ``episodes`` fresh episodes."""
+    """Evaluate the run's latest (or best) checkpoint over ``episodes`` fresh episodes (on ``channel``: perfect)."""
     policy, cfg = load_run_policy(run_dir, checkpoint)
     env = build_env(cfg, min(episodes, 100), seed)
-    return evaluate_policy(policy, env, episodes, seed, greedy)
+    return evaluate_policy(policy, env, episodes, seed, greedy, channel=checked_channel(cfg, channel))
 
 
 def evaluation_summary(
-    run_dir: Path, episodes: int, seed: int, greedy: bool = False, checkpoint: Which = "latest"
+    run_dir: Path,
+    episodes: int,
+    seed: int,
+    greedy: bool = False,
+    checkpoint: Which = "latest",
+    channel: ChannelConfig | None = None,
 ) -> str:
     """One line for ``teamgail eval``: steps per episode, success, and the env's own return, team and per agent."""
     policy, cfg = load_run_policy(run_dir, checkpoint)
-    stats = evaluate_policy(policy, build_env(cfg, min(episodes, 100), seed), episodes, seed, greedy)
+    ch = checked_channel(cfg, channel)
+    stats = evaluate_policy(policy, build_env(cfg, min(episodes, 100), seed), episodes, seed, greedy, channel=ch)
     team = stats.team_return
     agents = ", ".join(f"{a} {r:.3f}" for a, r in zip(policy.spec.agent_ids, stats.agent_returns, strict=True))
     return (
@@ -104,15 +124,32 @@ def final_eval(run_dir: Path, episodes: int, compute: bool = True) -> dict | Non
 
 
 def render_run(
-    run_dir: Path, out: Path, seed: int, greedy: bool = False, fps: int = 4, checkpoint: Which = "latest"
+    run_dir: Path,
+    out: Path,
+    seed: int,
+    greedy: bool = False,
+    fps: int = 4,
+    checkpoint: Which = "latest",
+    messages: bool = False,
+    channel: ChannelConfig | None = None,
 ) -> int:
-    """Write a GIF of one episode of the run's latest (or best) checkpoint; returns the frame count."""
+    """Write a GIF of one episode of the run's latest (or best) checkpoint; returns the frame count.
+
+    ``messages``: a strip per agent under the grid with what it sent (or, with attention, whom it heard).
+    """
     from teamgail.envs.render import gif_frames, record_episode, write_gif
 
     policy, cfg = load_run_policy(run_dir, checkpoint)
     env = build_env(cfg, 1, seed)
+    ctrl = PolicyController(policy, 1, seed, greedy, checked_channel(cfg, channel))
     policy.eval()
     with torch.no_grad():
-        frames = record_episode(env, PolicyController(policy, 1, seed, greedy), seed=seed)
-    write_gif(gif_frames(frames), out, fps=fps)
+        if not messages:
+            frames = record_episode(env, ctrl, seed=seed)
+            write_gif(gif_frames(frames), out, fps=fps)
+            return len(frames)
+        from teamgail.analysis.probe import message_strips  # lazy: only the message GIF needs it
+
+        frames, strips = message_strips(env, ctrl, seed)
+    write_gif(gif_frames(frames, strips), out, fps=fps)
     return len(frames)

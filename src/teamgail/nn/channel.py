@@ -166,21 +166,28 @@ def check_channel_use(
     comm: str | None,
     user_env: bool,
 ) -> None:
-    """Both channels checked, and refused (one sentence) where the run has no differentiable channel to constrain.
+    """A run's training and evaluation channels checked (``check_channel_for`` on each)."""
+    check_channel_for(train, "channel", method, comm_channel, comm, user_env)
+    check_channel_for(evaluation, "eval_channel", method, comm_channel, comm, user_env)
 
-    The discrete Discrete(26) comm action of ``comm-lfd`` and ``rl --comm-channel discrete`` is part of
-    the env, not of the network, and these constraints are not modelled there (docs/channel.md).
+
+def check_channel_for(
+    cfg: ChannelConfig, where: str, method: str, comm_channel: str | None, comm: str | None, user_env: bool
+) -> None:
+    """``cfg`` checked, and refused (one sentence) where the run has no differentiable channel to constrain.
+
+    The Discrete(26) comm action of ``comm-lfd`` and ``rl --comm-channel discrete`` is part of the
+    env, not of the network, and these constraints are not modelled there (docs/channel.md).
     """
-    for where, cfg in (("channel", train), ("eval_channel", evaluation)):
-        check_channel(cfg, where)
-        if cfg.perfect:
-            continue
-        if comm_channel == "discrete":
-            raise TeamGailError(
-                f"{where} constrains the differentiable channel, but method {method!r} talks through the env's "
-                "discrete comm action; use method 'ours' (or rl --comm-channel differentiable)."
-            )
-        if comm == "none":
-            raise TeamGailError(f"{where} constrains messages, but method {method!r} with comm 'none' sends none.")
-        if cfg.range is not None and user_env:
-            raise TeamGailError(f"{where}.range needs agent grid positions, which only teamgail's own envs expose.")
+    check_channel(cfg, where)
+    if cfg.perfect:
+        return
+    if comm_channel == "discrete":
+        raise TeamGailError(
+            f"{where} constrains the differentiable channel, but method {method!r} talks through the env's "
+            "discrete comm action; use method 'ours' (or rl --comm-channel differentiable)."
+        )
+    if comm == "none":
+        raise TeamGailError(f"{where} constrains messages, but method {method!r} with comm 'none' sends none.")
+    if cfg.range is not None and user_env:
+        raise TeamGailError(f"{where}.range needs agent grid positions, which only teamgail's own envs expose.")
