@@ -15,6 +15,7 @@ from typing import Annotated, Literal
 
 import tyro
 
+from teamgail.analysis.probe_cli import probe
 from teamgail.arguments import check_seed as _check_seed
 from teamgail.arguments import one_line_parse_errors, saved_config_only, user_error_line
 from teamgail.arguments import positive as _positive
@@ -23,6 +24,7 @@ from teamgail.arguments import writable as _writable
 from teamgail.arguments import writable_dir as _writable_dir
 from teamgail.errors import TeamGailError
 from teamgail.experiment.config import TrainConfig
+from teamgail.nn.channel import PERFECT, ChannelConfig
 from teamgail.play.entry import play
 
 EnvId = Annotated[str, tyro.conf.Positional, tyro.conf.arg(metavar="ENV_ID")]
@@ -243,6 +245,7 @@ def evaluate(
     seed: int = 12345,
     greedy: bool = False,
     checkpoint: Literal["latest", "best"] = "latest",
+    channel: ChannelConfig = PERFECT,
 ) -> None:
     """Evaluate a run's latest (or best) checkpoint: steps per episode (the thesis metric), success, env return.
 
@@ -252,13 +255,15 @@ def evaluate(
         seed: Evaluation seed.
         greedy: Most likely actions instead of sampled ones.
         checkpoint: latest (checkpoint.pt, as training left it) or best (best.pt, its best logged evaluation's).
+        channel: The channel the team talks over (default: the perfect one, whatever it was trained on).
     """
     from teamgail.experiment.replay import evaluation_summary
 
     _positive(episodes=episodes)
     _check_seed(seed)
     _run_dir(run_dir)
-    print(f"{run_dir} ({checkpoint}): {evaluation_summary(run_dir, episodes, seed, greedy, checkpoint)}")
+    line = evaluation_summary(run_dir, episodes, seed, greedy, checkpoint, channel)
+    print(f"{run_dir} ({checkpoint}, channel {channel.describe()}): {line}")
 
 
 def render(
@@ -269,6 +274,8 @@ def render(
     fps: int = 4,
     force: bool = False,
     checkpoint: Literal["latest", "best"] = "latest",
+    messages: bool = False,
+    channel: ChannelConfig = PERFECT,
 ) -> None:
     """Write a GIF of one episode played by a run's latest (or best) checkpoint.
 
@@ -280,6 +287,8 @@ def render(
         fps: Frames per second.
         force: Overwrite an existing output file.
         checkpoint: latest (checkpoint.pt) or best (best.pt, the policy at its best logged evaluation).
+        messages: Draw under the grid, per agent, the message it sent (attention: the weights it gave each sender).
+        channel: The channel the team talks over (default: the perfect one).
     """
     from teamgail.experiment.replay import render_run
 
@@ -287,7 +296,7 @@ def render(
     _check_seed(seed)
     _run_dir(run_dir)
     _writable(out, force)
-    n = render_run(run_dir, out, seed, greedy, fps, checkpoint)
+    n = render_run(run_dir, out, seed, greedy, fps, checkpoint, messages, channel)
     print(f"wrote {out}: {n} frames")
 
 
@@ -372,6 +381,7 @@ COMMANDS: dict[str, Callable[..., None]] = {
     "quickstart": quickstart,
     "sweep": sweep,
     "plot": plot,
+    "probe": probe,
 }
 
 

@@ -156,14 +156,14 @@ def collect_rollout(
         o = _tensors(obs)
         if t % seg == 0:
             h_seg[t // seg] = h
-            if m_seg is not None:
+            if m_seg is not None and prev is not None:
                 m_seg[t // seg] = prev
         d = draws(obs, prev)
         out = policy.step(o, h, starts, d)
         if d is not None:
-            if noise_buf is not None:
+            if noise_buf is not None and d.noise is not None:
                 noise_buf[t] = d.noise
-            if hear_buf is not None:
+            if hear_buf is not None and d.hear is not None:
                 hear_buf[t] = d.hear
         prev = out.messages if channel.delay else None
         a = sample_actions(out.logits, generator)

@@ -18,12 +18,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from teamgail.envs.base import BatchedEnv, GridFrame
 from teamgail.envs.comm import VOCAB, split_actions
 from teamgail.errors import TeamGailError
 from teamgail.experiment.build import build_env
 from teamgail.experiment.config import TrainConfig
-from teamgail.experiment.evaluate import evaluate_policy
+from teamgail.experiment.evaluate import PolicyController, evaluate_policy
 from teamgail.nn.channel import ChannelConfig
+from teamgail.nn.comm import AttentionComm
 from teamgail.nn.policy import StepOut, TeamPolicy
 from teamgail.spaces import TeamSpec
 
@@ -194,6 +196,9 @@ def probe(rec: Record, size: int, seed: int = 0) -> list[dict[str, float | str |
         if not (ok & train).any() or not (ok & ~train).any():
             continue
         x, yy, tr = rec.features[ok], y[ok], train[ok]
+        if not np.ptp(yy[~tr], axis=0).any():  # a constant fact (e.g. pcp-5x5's sightings: vision 0) has no R²
+            rows.append({"fact": name, "test_steps": int((~tr).sum()), "r2": np.nan, "r2_shuffled": np.nan})
+            continue
         rows.append(
             {
                 "fact": name,
@@ -208,8 +213,13 @@ def probe(rec: Record, size: int, seed: int = 0) -> list[dict[str, float | str |
 def table(rows: list[dict[str, float | str | int]], title: str) -> str:
     """The probe's rows as a Markdown table."""
     lines = [f"| {title}: fact | test steps | R² (messages) | R² (shuffled) |", "|---|---|---|---|"]
-    lines += [f"| {r['fact']} | {r['test_steps']:,} | {r['r2']:.3f} | {r['r2_shuffled']:.3f} |" for r in rows]
+    lines += [f"| {r['fact']} | {r['test_steps']:,} | {_r2(r['r2'])} | {_r2(r['r2_shuffled'])} |" for r in rows]
     return "\n".join(lines)
+
+
+def _r2(value: float | str | int) -> str:
+    """R² to three decimals, or a dash where the fact is constant on the held-out steps."""
+    return "—" if np.isnan(float(value)) else f"{float(value):.3f}"
 
 
 def plot(rows: list[dict[str, float | str | int]], title: str, out: Path) -> Path:
@@ -229,7 +239,7 @@ def plot(rows: list[dict[str, float | str | int]], title: str, out: Path) -> Pat
     ax.axhline(0.0, color="black", lw=0.8)
     ax.set_xticks(xs, names)
     ax.set_ylabel("held-out R²")
-    ax.set_ylim(min(-0.1, *(float(r["r2_shuffled"]) for r in rows)), 1.0)
+    ax.set_ylim(min(-0.1, *(float(r["r2_shuffled"]) for r in rows if np.isfinite(float(r["r2_shuffled"])))), 1.0)
     ax.set_title(title, fontsize=9)
     ax.legend(fontsize=8)
     fig.tight_layout()
@@ -255,3 +265,37 @@ def probe_run(
     if len(np.unique(rec.episode)) < 4:
         raise TeamGailError(f"probe needs at least 4 recorded episodes to hold some out, got {episodes}.")
     return probe(rec, policy.spec.grid_size, seed), f"{cfg.env} {cfg.method} ({kind})"
+
+
+class _Tap:
+    """A controller proxy that keeps, after every ``act``, copy 0's messages [N, M] or attention weights [N, N]."""
+
+    def __init__(self, ctrl: PolicyController) -> None:
+        self.ctrl, self.num_envs = ctrl, ctrl.num_envs
+        self.rows: list[np.ndarray] = []
+
+    def reset(self, idx: np.ndarray) -> None:
+        self.ctrl.reset(idx)
+
+    def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        actions = self.ctrl.act(obs)
+        out, policy = self.ctrl.last, self.ctrl.policy
+        assert out is not None
+        if isinstance(policy.comm, AttentionComm):
+            hear = None if self.ctrl.draws is None else self.ctrl.draws.hear
+            values = policy.comm.weights(out.h, out.messages, hear)[0]
+        else:
+            values = out.messages[0]
+        self.rows.append(values.numpy())
+        return actions
+
+
+def message_strips(env: BatchedEnv, ctrl: PolicyController, seed: int) -> tuple[list[GridFrame], list[np.ndarray]]:
+    """One episode's frames and, per frame, what each agent sent then: messages [N, M] (attention: the weights
+    [N, N] it gave each sender, from the sent messages; the final frame, where nobody acts, is blank)."""
+    from teamgail.envs.render import record_episode
+
+    tap = _Tap(ctrl)
+    frames = record_episode(env, tap, seed=seed)
+    rows = tap.rows[: len(frames) - 1]
+    return frames, [*rows, np.zeros_like(rows[0])]

@@ -209,12 +209,54 @@ def legend_strip(classes: list[str], targets: list[str], width: int) -> np.ndarr
     return np.asarray(img, dtype=np.uint8)
 
 
-def gif_frames(frames: list[GridFrame] | list[np.ndarray], cell: int = 48) -> list[np.ndarray]:
+BAR_ROW = 16
+"""Height in pixels of one agent's row of message bars under a GIF's grid."""
+
+
+def bar_strip(values: np.ndarray, labels: list[str], width: int) -> np.ndarray:
+    """One row of bars per agent, uint8 [N·BAR_ROW, width, 3]: values [N, K] in [-1, 1] (clipped), K bars each.
+
+    A bar grows up from the row's middle line for a positive value (blue) and down for a negative one
+    (red), so a message vector (or attention weights, all ≥ 0) reads at a glance frame by frame.
+    """
+    values = np.clip(np.nan_to_num(np.asarray(values, dtype=np.float64)), -1.0, 1.0)
+    n, k = values.shape
+    label_w = 6 * max((len(s) for s in labels), default=0) + 6
+    bar_w = max(1, (width - label_w - 2) // max(k, 1))
+    img = Image.new("RGB", (width, BAR_ROW * n), BACKGROUND)
+    draw = ImageDraw.Draw(img)
+    half = BAR_ROW // 2 - 1
+    for i, (row, label) in enumerate(zip(values, labels)):
+        mid = i * BAR_ROW + BAR_ROW // 2
+        draw.text((2, mid - 5), label, fill=(0, 0, 0))
+        draw.line((label_w, mid, label_w + bar_w * k, mid), fill=GRID_LINE)
+        for j, v in enumerate(row):
+            h = int(abs(v) * half + 0.5)
+            if h:
+                x = label_w + j * bar_w
+                top, bottom = (mid - h, mid) if v > 0 else (mid, mid + h)
+                draw.rectangle((x, top, x + max(bar_w - 2, 0), bottom), fill=(40, 90, 220) if v > 0 else (220, 60, 40))
+    return np.asarray(img, dtype=np.uint8)
+
+
+def gif_frames(
+    frames: list[GridFrame] | list[np.ndarray],
+    cell: int = 48,
+    bars: list[np.ndarray] | None = None,
+    bar_labels: list[str] | None = None,
+) -> list[np.ndarray]:
     """Images of an episode's frames, each with the step count above and one legend (for every name seen) below.
 
-    Frames an env drew itself (external envs: images already) are returned as they are.
+    ``bars``: per frame, values [N, K] drawn as a ``bar_strip`` between grid and legend (e.g. the
+    messages each agent sent at that frame), rows labelled ``bar_labels``. Frames an env drew
+    itself (external envs: images already) are returned as they are.
     """
     images = [render_rgb(f, cell=cell) for f in frames]
+    if bars is not None:
+        if len(bars) != len(images):
+            raise TeamGailError(f"gif_frames got {len(bars)} bar rows for {len(images)} frames.")
+        labels = bar_labels or [str(i) for i in range(np.shape(bars[0])[0])]
+        images = [np.concatenate([img, bar_strip(b, labels, img.shape[1])], axis=0) for img, b in zip(images, bars)]
     grid = [f for f in frames if isinstance(f, GridFrame)]
     if not grid or len(grid) != len(frames):
         return images

@@ -151,5 +151,5 @@ def render_run(
         from teamgail.analysis.probe import message_strips  # lazy: only the message GIF needs it
 
         frames, strips = message_strips(env, ctrl, seed)
-    write_gif(gif_frames(frames, strips), out, fps=fps)
+    write_gif(gif_frames(frames, bars=strips, bar_labels=list(policy.spec.agent_ids)), out, fps=fps)
     return len(frames)

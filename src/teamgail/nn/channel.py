@@ -64,6 +64,10 @@ class ChannelConfig:
         return ",".join(parts) or "perfect"
 
 
+PERFECT = ChannelConfig()
+"""The thesis' channel (the default of every channel option)."""
+
+
 def check_channel(cfg: ChannelConfig, where: str = "channel") -> None:
     """One-sentence TeamGailError for an impossible constraint."""
     if not (math.isfinite(cfg.noise) and cfg.noise >= 0):
