@@ -8,7 +8,7 @@ from typing import Annotated, Literal
 import tyro
 
 from teamgail.arguments import check_seed, positive, run_dir_path, writable
-from teamgail.nn.channel import PERFECT, ChannelConfig
+from teamgail.nn.channel import PERFECT, ChannelConfig, check_channel
 
 
 def probe(
@@ -40,6 +40,7 @@ def probe(
 
     positive(episodes=episodes)
     check_seed(seed)
+    check_channel(channel)
     run_dir_path(run_dir)
     path = out or Path(run_dir) / "probe.png"
     writable(path, force)
