@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -48,8 +49,11 @@ def channel(kind: str, strength: float) -> ChannelConfig:
     """The channel of one setting (``perfect`` for the kind ``perfect``)."""
     if kind == "perfect":
         return ChannelConfig()
-    value: float | int = int(strength) if kind in ("bits", "range", "delay") else float(strength)
-    return ChannelConfig(**{kind: value})
+    if kind in ("noise", "drop"):
+        return ChannelConfig(noise=float(strength)) if kind == "noise" else ChannelConfig(drop=float(strength))
+    if kind == "bits":
+        return ChannelConfig(bits=int(strength))
+    return ChannelConfig(range=int(strength)) if kind == "range" else ChannelConfig(delay=int(strength))
 
 
 def runs(results: Path) -> list[Path]:
@@ -64,8 +68,9 @@ def measure(results: Path, out: Path, episodes: int) -> None:
     for run in runs(results):
         variant, seed = run.parts[-3], run.name
         path = out / f"{results.name}-{variant}.json"
-        record = json.loads(path.read_text()) if path.exists() else {"spec": results.name, "variant": variant}
-        rows = record.setdefault("rows", [])
+        fresh: dict[str, Any] = {"spec": results.name, "variant": variant, "rows": []}
+        record: dict[str, Any] = json.loads(path.read_text()) if path.exists() else fresh
+        rows: list[dict[str, Any]] = record["rows"]
         state = torch.load(run / "checkpoint.pt", weights_only=True, map_location="cpu")
         iteration = int(state["iteration"])
         done = {(r["seed"], r["kind"], r["strength"], r["iteration"]) for r in rows}

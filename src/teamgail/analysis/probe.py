@@ -18,14 +18,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from teamgail.envs.base import BatchedEnv, GridFrame
 from teamgail.envs.comm import VOCAB, split_actions
 from teamgail.errors import TeamGailError
 from teamgail.experiment.build import build_env
 from teamgail.experiment.config import TrainConfig
-from teamgail.experiment.evaluate import PolicyController, evaluate_policy
+from teamgail.experiment.evaluate import evaluate_policy
 from teamgail.nn.channel import ChannelConfig
-from teamgail.nn.comm import AttentionComm
 from teamgail.nn.policy import StepOut, TeamPolicy
 from teamgail.spaces import TeamSpec
 
@@ -265,37 +263,3 @@ def probe_run(
     if len(np.unique(rec.episode)) < 4:
         raise TeamGailError(f"probe needs at least 4 recorded episodes to hold some out, got {episodes}.")
     return probe(rec, policy.spec.grid_size, seed), f"{cfg.env} {cfg.method} ({kind})"
-
-
-class _Tap:
-    """A controller proxy that keeps, after every ``act``, copy 0's messages [N, M] or attention weights [N, N]."""
-
-    def __init__(self, ctrl: PolicyController) -> None:
-        self.ctrl, self.num_envs = ctrl, ctrl.num_envs
-        self.rows: list[np.ndarray] = []
-
-    def reset(self, idx: np.ndarray) -> None:
-        self.ctrl.reset(idx)
-
-    def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
-        actions = self.ctrl.act(obs)
-        out, policy = self.ctrl.last, self.ctrl.policy
-        assert out is not None
-        if isinstance(policy.comm, AttentionComm):
-            hear = None if self.ctrl.draws is None else self.ctrl.draws.hear
-            values = policy.comm.weights(out.h, out.messages, hear)[0]
-        else:
-            values = out.messages[0]
-        self.rows.append(values.numpy())
-        return actions
-
-
-def message_strips(env: BatchedEnv, ctrl: PolicyController, seed: int) -> tuple[list[GridFrame], list[np.ndarray]]:
-    """One episode's frames and, per frame, what each agent sent then: messages [N, M] (attention: the weights
-    [N, N] it gave each sender, from the sent messages; the final frame, where nobody acts, is blank)."""
-    from teamgail.envs.render import record_episode
-
-    tap = _Tap(ctrl)
-    frames = record_episode(env, tap, seed=seed)
-    rows = tap.rows[: len(frames) - 1]
-    return frames, [*rows, np.zeros_like(rows[0])]

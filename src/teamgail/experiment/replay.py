@@ -14,7 +14,7 @@ from teamgail.errors import TeamGailError
 from teamgail.experiment.build import build_env, build_policy
 from teamgail.experiment.checkpoint import CheckpointError, load_checkpoint
 from teamgail.experiment.config import TrainConfig, load_config, resolve
-from teamgail.experiment.evaluate import PolicyController, evaluate_policy
+from teamgail.experiment.evaluate import PolicyController, evaluate_policy, message_strips
 from teamgail.experiment.shared import data_dir
 from teamgail.experts.evaluate import EpisodeStats
 from teamgail.nn.channel import ChannelConfig, check_channel_for
@@ -148,8 +148,6 @@ def render_run(
             frames = record_episode(env, ctrl, seed=seed)
             write_gif(gif_frames(frames), out, fps=fps)
             return len(frames)
-        from teamgail.analysis.probe import message_strips  # lazy: only the message GIF needs it
-
         frames, strips = message_strips(env, ctrl, seed)
     write_gif(gif_frames(frames, bars=strips, bar_labels=list(policy.spec.agent_ids)), out, fps=fps)
     return len(frames)
