@@ -35,8 +35,8 @@ class PolicyController(TeamController):
         self.generator = torch.Generator().manual_seed(seed)
         self.h = policy.initial_state(num_envs)
         self.starts = torch.ones(num_envs, dtype=torch.bool)
-        self.prev = torch.zeros(num_envs, policy.spec.n_agents, policy.message_dim)
-        """Messages sent at the last step (what a delay-1 channel delivers next)."""
+        self.prev = torch.zeros(num_envs, policy.spec.n_agents, policy.message_dim) if self.channel.delay else None
+        """Messages sent at the last step (what a delay-1 channel delivers next; None without delay)."""
         self.last: StepOut | None = None
         """The policy's output at the latest ``act`` (messages included)."""
         self.draws: ChannelDraws | None = None
@@ -49,19 +49,16 @@ class PolicyController(TeamController):
     @torch.no_grad()
     def act(self, obs: Obs) -> np.ndarray:
         """Sampled (or greedy) joint actions [E, N] for observations {class: [E, N_c, O_c]}."""
-        ch = self.channel
+        ch, o = self.channel, {k: torch.from_numpy(v) for k, v in obs.items()}
         d = None
-        if not ch.perfect:
+        if ch.perfect:  # exactly the step of a policy without channel options
+            out = self.policy.step(o, self.h, self.starts)
+        else:
             d = draw(ch, obs, self.policy.spec, self.policy.message_dim, self.generator)._replace(prev=self.prev)
-        with use_channel(self.policy, ch):
-            out = self.policy.step({k: torch.from_numpy(v) for k, v in obs.items()}, self.h, self.starts, d)
-        self.h, self.starts, self.last, self.prev, self.draws = (
-            out.h,
-            torch.zeros_like(self.starts),
-            out,
-            out.messages,
-            d,
-        )
+            with use_channel(self.policy, ch):
+                out = self.policy.step(o, self.h, self.starts, d)
+        self.h, self.starts, self.last, self.draws = out.h, torch.zeros_like(self.starts), out, d
+        self.prev = out.messages if ch.delay else None
         if self.greedy:
             return out.logits.argmax(-1).numpy()
         probs = torch.softmax(out.logits, dim=-1).reshape(-1, out.logits.shape[-1])
