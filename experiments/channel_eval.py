@@ -2,6 +2,7 @@
 
 .venv/bin/python experiments/channel_eval.py measure results/channel-pcp5 [--episodes 200] [--out results/channel]
 .venv/bin/python experiments/channel_eval.py report results/channel [--page docs/channel.md]
+.venv/bin/python experiments/channel_eval.py probe RUN_DIR [RUN_DIR ...] [--page docs/channel.md]
 
 ``measure`` plays, for every finished run under the sweep's results directory (VARIANT/POINT/seedS
 with a checkpoint.pt), ``--episodes`` fresh episodes (seed 12345, sampled actions) on the perfect
@@ -13,7 +14,9 @@ training has not finished are measured at their latest checkpoint, and the itera
 ``report`` draws one figure per constraint (mean steps per episode against its strength, a line
 per training variant, 95% percentile-bootstrap CIs over the seeds) into OUT, and writes the table
 — every variant × setting, and the fewest bits whose mean stays within 5 % of the perfect
-channel's — into the page's ``<!-- channel:pcp5 -->`` block.
+channel's — into the page's ``<!-- channel:pcp5 -->`` block. ``probe`` runs ``teamgail probe``'s
+linear probes (200 episodes, perfect channel) on each run and writes their tables, with the plots
+beside them in OUT, into the ``<!-- channel:probe -->`` block.
 """
 
 from __future__ import annotations
@@ -196,6 +199,25 @@ def table(data: dict[str, list[dict]], n_boot: int) -> str:
     return "\n".join(out) + "\n"
 
 
+def probe_block(run_dirs: list[Path], out: Path, page: Path | None, episodes: int = 200) -> None:
+    """The probe tables of ``run_dirs`` (perfect channel, seed 12345), plots in OUT, into the page's probe block."""
+    from teamgail.analysis.probe import plot, probe_run
+    from teamgail.analysis.probe import table as probe_table
+
+    torch.set_num_threads(1)
+    parts = []
+    for run in run_dirs:
+        rows, title = probe_run(run, episodes, EVAL_SEED)
+        name = f"{run.parts[-3]}-{run.name}"
+        plot(rows, title, out / f"probe-{name}.png")
+        parts.append(probe_table(rows, f"{'/'.join(run.parts[-4:])}"))
+    body = "\n\n".join(parts) + "\n"
+    print(body)
+    if page is not None:
+        write_text(page, fill_marked(page.read_text(), "channel:probe", body))
+        print(f"filled {page}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -206,8 +228,14 @@ def main() -> None:
     r = sub.add_parser("report", help="figures and the table from the measured files")
     r.add_argument("out", type=Path, nargs="?", default=Path("results/channel"))
     r.add_argument("--page", type=Path, default=None, help="fill this page's channel:pcp5 block")
+    q = sub.add_parser("probe", help="linear probes of what the runs' messages encode")
+    q.add_argument("runs", type=Path, nargs="+")
+    q.add_argument("--out", type=Path, default=Path("results/channel"))
+    q.add_argument("--page", type=Path, default=None, help="fill this page's channel:probe block")
     args = ap.parse_args()
-    if args.cmd == "measure":
+    if args.cmd == "probe":
+        probe_block(args.runs, args.out, args.page)
+    elif args.cmd == "measure":
         if args.episodes < 1:
             ap.error(f"--episodes must be positive, got {args.episodes}")
         measure(args.results, args.out, args.episodes)
