@@ -64,12 +64,14 @@ def runs(results: Path) -> list[Path]:
     return sorted(p.parent for p in results.glob("*/*/seed*/checkpoint.pt"))
 
 
-def measure(results: Path, out: Path, episodes: int) -> None:
-    """Evaluate every run under every setting, appending to OUT/<spec>-<variant>.json (resumable)."""
+def measure(results: Path, out: Path, episodes: int, only: list[str] | None = None) -> None:
+    """Evaluate every run (of the variants ``only``) under every setting, appending to OUT/<spec>-<variant>.json."""
     torch.set_num_threads(1)
     out.mkdir(parents=True, exist_ok=True)
     for run in runs(results):
         variant, seed = run.parts[-3], run.name
+        if only and variant not in only:
+            continue
         path = out / f"{results.name}-{variant}.json"
         fresh: dict[str, Any] = {"spec": results.name, "variant": variant, "rows": []}
         record: dict[str, Any] = json.loads(path.read_text()) if path.exists() else fresh
@@ -225,6 +227,7 @@ def main() -> None:
     m.add_argument("results", type=Path, help="a sweep's results directory, e.g. results/channel-pcp5")
     m.add_argument("--episodes", type=int, default=200)
     m.add_argument("--out", type=Path, default=Path("results/channel"))
+    m.add_argument("--only", nargs="+", default=None, help="only these training variants")
     r = sub.add_parser("report", help="figures and the table from the measured files")
     r.add_argument("out", type=Path, nargs="?", default=Path("results/channel"))
     r.add_argument("--page", type=Path, default=None, help="fill this page's channel:pcp5 block")
@@ -238,7 +241,7 @@ def main() -> None:
     elif args.cmd == "measure":
         if args.episodes < 1:
             ap.error(f"--episodes must be positive, got {args.episodes}")
-        measure(args.results, args.out, args.episodes)
+        measure(args.results, args.out, args.episodes, args.only)
     else:
         report(args.out, args.page)
 
