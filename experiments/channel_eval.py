@@ -167,7 +167,8 @@ def report(out: Path, page: Path | None, n_boot: int = 10_000) -> None:
 
 
 def table(data: dict[str, list[dict]], n_boot: int) -> str:
-    """Markdown: a row per variant, a column per setting (mean [95% CI] over the seeds), then the bits needed."""
+    """Markdown: a row per setting, a column per variant (mean [95% bootstrap CI] over the seeds), then the bits
+    needed."""
     settings = [("perfect", 0.0)] + [(k, float(s)) for k, v in SETTINGS.items() for s in v]
     head = ["evaluated on →"] + [("perfect" if k == "perfect" else f"{k} {s:g}") for k, s in settings]
     lines = []
@@ -176,7 +177,11 @@ def table(data: dict[str, list[dict]], n_boot: int) -> str:
         cells = [f"{variant} (seeds {len({r['seed'] for r in rows})}, iteration {'/'.join(map(str, iters))})"]
         for kind, s in settings:
             v = _values(rows, kind, s)
-            cells.append(f"{v.mean():.2f}" if v.size else "—")
+            if not v.size:
+                cells.append("—")
+                continue
+            ci = bootstrap_ci(v, np.random.default_rng(0), n_boot)
+            cells.append(f"{float(ci.estimate):.2f} [{float(ci.low):.1f}, {float(ci.high):.1f}]")
         lines.append(cells)
     # Transposed: settings down, variants across (one column per trained variant reads more easily).
     out = ["| setting | " + " | ".join(row[0] for row in lines) + " |", "|---" * (len(lines) + 1) + "|"]
