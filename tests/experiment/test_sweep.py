@@ -116,6 +116,8 @@ def test_bad_specs_fail_with_one_clear_error(tmp_path: Path, body: str, needle: 
         ("kl_stop", 18),
         ("grid-easy", 108),
         ("engine_check", 6),
+        ("channel", 108),
+        ("channel_pcp5", 9),
     ],
 )
 def test_checked_in_specs_validate(tmp_path: Path, name: str, trials: int) -> None:
