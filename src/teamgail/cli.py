@@ -15,6 +15,7 @@ from typing import Annotated, Literal
 
 import tyro
 
+from teamgail.analysis.commands import plot, probe, report
 from teamgail.arguments import check_seed as _check_seed
 from teamgail.arguments import one_line_parse_errors, user_error_line
 from teamgail.arguments import positive as _positive
@@ -23,6 +24,7 @@ from teamgail.arguments import writable as _writable
 from teamgail.arguments import writable_dir as _writable_dir
 from teamgail.errors import TeamGailError
 from teamgail.experiment.config import TrainConfig
+from teamgail.nn.channel import PERFECT, ChannelConfig
 from teamgail.play.entry import play
 
 EnvId = Annotated[str, tyro.conf.Positional, tyro.conf.arg(metavar="ENV_ID")]
@@ -244,6 +246,7 @@ def evaluate(
     seed: int = 12345,
     greedy: bool = False,
     checkpoint: Literal["latest", "best"] = "latest",
+    channel: ChannelConfig = PERFECT,
 ) -> None:
     """Evaluate a run's latest (or best) checkpoint: steps per episode (the thesis metric), success, env return.
 
@@ -253,13 +256,15 @@ def evaluate(
         seed: Evaluation seed.
         greedy: Most likely actions instead of sampled ones.
         checkpoint: latest (checkpoint.pt, as training left it) or best (best.pt, its best logged evaluation's).
+        channel: The channel the team talks over (default: the perfect one, whatever it was trained on).
     """
     from teamgail.experiment.replay import evaluation_summary
 
     _positive(episodes=episodes)
     _check_seed(seed)
     _run_dir(run_dir)
-    print(f"{run_dir} ({checkpoint}): {evaluation_summary(run_dir, episodes, seed, greedy, checkpoint)}")
+    line = evaluation_summary(run_dir, episodes, seed, greedy, checkpoint, channel)
+    print(f"{run_dir} ({checkpoint}, channel {channel.describe()}): {line}")
 
 
 def render(
@@ -270,6 +275,8 @@ def render(
     fps: int = 4,
     force: bool = False,
     checkpoint: Literal["latest", "best"] = "latest",
+    messages: bool = False,
+    channel: ChannelConfig = PERFECT,
 ) -> None:
     """Write a GIF of one episode played by a run's latest (or best) checkpoint.
 
@@ -281,6 +288,8 @@ def render(
         fps: Frames per second.
         force: Overwrite an existing output file.
         checkpoint: latest (checkpoint.pt) or best (best.pt, the policy at its best logged evaluation).
+        messages: Draw under the grid, per agent, the message it sent (attention: the weights it gave each sender).
+        channel: The channel the team talks over (default: the perfect one).
     """
     from teamgail.experiment.replay import render_run
 
@@ -288,7 +297,7 @@ def render(
     _check_seed(seed)
     _run_dir(run_dir)
     _writable(out, force)
-    n = render_run(run_dir, out, seed, greedy, fps, checkpoint)
+    n = render_run(run_dir, out, seed, greedy, fps, checkpoint, messages, channel)
     print(f"wrote {out}: {n} frames")
 
 
@@ -329,56 +338,6 @@ def sweep(
     print(sweep_command(*args, compile=compile, population_size=population_size))
 
 
-def plot(
-    results_dirs: Annotated[tuple[Path, ...], tyro.conf.Positional],
-    out: Path | None = None,
-    envs: tuple[str, ...] = (),
-    lines: tuple[str, ...] = (),
-    experts: Path | None = None,
-    n_boot: int = 10000,
-) -> None:
-    """Thesis-style figures and a results table from results directories (e.g. results/fig2).
-
-    Args:
-        results_dirs: Directories of run directories (a sweep's results, or results/); several are drawn together.
-        out: Output directory (default: the results directory; required with several).
-        envs: Only these env panels (default: every env with runs).
-        lines: Only these legend entries, i.e. a sweep's variant names (default: all), e.g. ours control.
-        experts: Results of the table2 spec: measured expert levels instead of thesis Table 2.
-        n_boot: Bootstrap resamples for the 95% confidence intervals.
-    """
-    from teamgail.analysis.plots import plot_results
-
-    _positive(n_boot=n_boot)
-    if not results_dirs:
-        raise TeamGailError("give a results directory, e.g. `teamgail plot results/fig2`.")
-    if out is None and len(results_dirs) > 1:
-        raise TeamGailError("several results directories need --out DIR for the figure and table.")
-    for path in plot_results(
-        results_dirs, out or results_dirs[0], experts=experts, n_boot=n_boot, envs=envs, lines=lines
-    ):
-        print(f"wrote {path}")
-
-
-def report(
-    results: Annotated[Path, tyro.conf.Positional] = Path("results"),
-    out: Path = Path("docs"),
-    figures: bool = True,
-    check: bool = False,
-) -> None:
-    """Regenerate the README's results table, docs/results.md's tables and claims, and every figure from results/.
-
-    Args:
-        results: The results root; the tables and claims are RESULTS/../experiments/{report,claims}.toml.
-        out: The docs directory: OUT/results.md and OUT/../README.md are filled, figures go to OUT/figures/.
-        figures: Draw the figures too (the pages alone take seconds).
-        check: Write nothing; fail when a page differs from what the results give.
-    """
-    from teamgail.analysis.report import command
-
-    command(results, out, out.resolve().parent / "README.md", figures, check)
-
-
 COMMANDS: dict[str, Callable[..., None]] = {
     "train": train,
     "eval": evaluate,
@@ -393,6 +352,7 @@ COMMANDS: dict[str, Callable[..., None]] = {
     "sweep": sweep,
     "plot": plot,
     "report": report,
+    "probe": probe,
 }
 
 

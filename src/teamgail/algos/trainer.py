@@ -75,6 +75,8 @@ class Learner:
             "carry_obs": {k: torch.from_numpy(np.array(v)) for k, v in self.carry.obs.items()},
             "carry_h": self.carry.h.clone(),
             "carry_starts": self.carry.starts.clone(),
+            # Messages in flight on a delay-1 channel (None otherwise), so a resumed run hears what it would have.
+            "carry_messages": None if self.carry.messages is None else self.carry.messages.clone(),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -90,7 +92,8 @@ class Learner:
         if self.env.restorable:
             self.env.set_state({k: v.numpy().copy() for k, v in state["env_state"].items()})
             obs = {k: v.numpy().copy() for k, v in state["carry_obs"].items()}
-            self.carry = RolloutCarry(obs, state["carry_h"], state["carry_starts"])
+            # carry_messages: absent from checkpoints written before channel constraints existed
+            self.carry = RolloutCarry(obs, state["carry_h"], state["carry_starts"], state.get("carry_messages"))
         else:  # a user's simulator: fresh episodes, seeded from the saved env generator (repeatable resumes)
             self.carry = start_carry(self.env, self.policy, int(self.env.rng.integers(2**31)))
         self.iteration = int(state["iteration"])

@@ -43,6 +43,9 @@ def restore_learner(learner: Learner, state: dict[str, Any]) -> None:
         _same_layout(state["carry_obs"], learner.carry.obs, "carry_obs")
         carry = {"carry_h": learner.carry.h, "carry_starts": learner.carry.starts}
         _same_layout({k: state[k] for k in carry}, carry, "carry")
+        if learner.carry.messages is not None:  # a delay-1 channel's messages in flight
+            saved = {"carry_messages": state.get("carry_messages")}
+            _same_layout(saved, {"carry_messages": learner.carry.messages}, "carry")
         optimizer = _fresh_groups(learner.optimizer, state["optimizer"], "optimizer")
         learner.load_state_dict({**state, "optimizer": optimizer})
         _check_adam_state(learner.optimizer, "optimizer")
