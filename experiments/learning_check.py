@@ -40,14 +40,14 @@ def main() -> None:
     ours = arm(OURS, seeds, args.out / "ours")
     control = arm(CONTROL, seeds, args.out / "control")
     rows = []
-    print(f"{'seed':>4} {'random':>7} {'control':>8} {'ours':>7}  pass (ours < both - {MARGIN})")
+    print(f"{'seed':>4} {'random':>7} {'control':>8} {'ours':>7}  pass (ours < both - {MARGIN:g})")
     for s, o, c in zip(seeds, ours, control):
         r = random_play(dataclasses.replace(OURS, seed=s), EPISODES)
         ok = o < r - MARGIN and o < c - MARGIN
         rows.append({"seed": s, "random": r, "control": c, "ours": o, "pass": ok})
         print(f"{s:>4} {r:>7.2f} {c:>8.2f} {o:>7.2f}  {ok}")
     gaps = [min(r["random"], r["control"]) - r["ours"] for r in rows]
-    print(f"passed {sum(r['pass'] for r in rows)}/{len(rows)}; smallest gap {min(gaps):.2f}, margin {MARGIN}")
+    print(f"passed {sum(r['pass'] for r in rows)}/{len(rows)}; smallest gap {min(gaps):.2f}, margin {MARGIN:g}")
     (args.out / "learning-check.json").write_text(json.dumps(rows, indent=2) + "\n")
 
 

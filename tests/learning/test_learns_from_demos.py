@@ -4,7 +4,7 @@ With absorbing states the imitation reward has no sign bias, so ending episodes 
 by itself (the termination bias that lets an untrained discriminator "learn" the pursuit tasks): the
 untrained-discriminator control stays at random play, and whatever `ours` gains comes from the
 demonstrations. The budget and margin were set from ten seeds of both arms as populations
-(`experiments/learning_check.py`, which prints the spread this test relies on).
+(`experiments/learning_check.py --out DIR`, which prints the spread this test relies on).
 """
 
 from __future__ import annotations
@@ -24,8 +24,10 @@ torch.set_num_threads(1)
 
 ITERATIONS = 40
 EPISODES = 200
-MARGIN = 2.0
-"""Steps per episode by which `ours` must end below both random play and the control."""
+MARGIN = 3.0
+"""Steps per episode by which `ours` must end below both random play and the control. Over seeds 0-9 `ours` ended
+at 13.75-14.84, the control at 19.84-20.00 and random play at 19.67-19.96: the smallest gap was 4.92
+(results/learning-check.json)."""
 
 OURS = TrainConfig(
     env="pp-5x5",
