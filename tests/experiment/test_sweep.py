@@ -116,7 +116,7 @@ def test_bad_specs_fail_with_one_clear_error(tmp_path: Path, body: str, needle: 
         ("kl_stop", 18),
         ("grid-easy", 108),
         ("engine_check", 6),
-        ("disc_schedule", 12),
+        ("disc_schedule", 6),
         ("channel", 108),
         ("channel_pcp5", 9),
     ],

@@ -15,7 +15,6 @@ from dataclasses import dataclass
 from typing import Any, NamedTuple, Protocol
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 
 from teamgail.algos.returns import gae, next_values
@@ -24,7 +23,7 @@ from teamgail.algos.step import PopulationStep, stack_members
 from teamgail.errors import TeamGailError
 from teamgail.nn.channel import ChannelDraws
 from teamgail.nn.critic import CentralCritic
-from teamgail.nn.policy import TeamPolicy, UnrollOut
+from teamgail.nn.policy import TeamPolicy, UnrollOut, entropy, log_probs
 
 
 @dataclass(frozen=True)
@@ -173,8 +172,7 @@ def ppo_loss(
 ) -> tuple[Tensor, dict[str, Tensor], Minibatch]:
     """Clipped surrogate + value + entropy loss of a minibatch; returns (loss, detached stats, mb with ``out``)."""
     out = policy.unroll(mb.obs, mb.h0, mb.starts, mb.channel)
-    logp_all = F.log_softmax(out.logits, dim=-1)
-    logp = logp_all.gather(-1, mb.actions.unsqueeze(-1)).squeeze(-1)
+    logp = log_probs(out.logits, mb.actions)  # the rollout's own log-prob function (ratio 1 before any update)
     log_ratio = logp - mb.old_logp
     ratio = log_ratio.exp()
     adv = normalize_per_agent(mb.advantages)
@@ -182,7 +180,7 @@ def ppo_loss(
     policy_loss = -surrogate.mean()
     value_loss = (critic(mb.obs, mb.actions) - mb.returns).pow(2).mean()
     with torch.set_grad_enabled(cfg.entropy_coef > 0 and torch.is_grad_enabled()):
-        ent = -(logp_all.exp() * logp_all).sum(-1).mean()
+        ent = entropy(out.logits).mean()
     loss = policy_loss + cfg.value_coef * value_loss - cfg.entropy_coef * ent
     with torch.no_grad():
         stats = {
