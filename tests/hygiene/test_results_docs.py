@@ -12,7 +12,6 @@ ROOT = Path(__file__).resolve().parents[2]
 SOURCES = Sources(ROOT / "results", ROOT / "experiments" / "report.toml", ROOT / "experiments" / "claims.toml")
 
 # Pages other engineers are rewriting; they join this check once they are done.
-ELSEWHERE = {"channel.md", "testing.md"}
 LOGBOOK = re.compile(r"\b(sessions?|issues?) #?\d+|\bissue-\d|\bsessions \d+[–-]\d+", re.IGNORECASE)
 DATE = re.compile(r"\b20\d\d-\d\d-\d\d\b(?!T)")  # a dated entry; an ISO timestamp example (…T12:00) is a format
 
@@ -31,7 +30,7 @@ def test_every_claim_arm_selects_runs() -> None:
 
 
 def _texts() -> list[Path]:
-    docs = [p for p in (ROOT / "docs").glob("*.md") if p.name not in ELSEWHERE]
+    docs = list((ROOT / "docs").glob("*.md"))
     code = [p for d in ("src", "tests", "experiments", "bench", "examples") for p in (ROOT / d).rglob("*.py")]
     specs = list((ROOT / "experiments").glob("*.toml"))
     return [ROOT / "README.md", ROOT / "Makefile", *docs, *code, *specs]
