@@ -46,10 +46,13 @@ def test_a_nan_member_stops_alone_and_its_checkpoint_survives(tmp_path: Path, mo
             return found
         learner = recorder.learner
 
-        def reward_fn(buf: Any) -> torch.Tensor:  # iteration 2 of seed-1 only
-            return buf.rewards * float("nan") if learner.iteration + 1 == FAULT_AT else buf.rewards
+        class FaultAt(dict):  # NaN rewards at iteration 2 of seed-1 only; its other iterations are untouched
+            def get(self, key: str, default: Any = None) -> Any:
+                if key == "reward_fn" and learner.iteration + 1 == FAULT_AT:
+                    return lambda buf: buf.rewards * float("nan")
+                return super().get(key, default)
 
-        return {**found, "reward_fn": reward_fn}
+        return FaultAt(found)
 
     monkeypatch.setattr(recorder_mod, "save_checkpoint", recording_save)
     monkeypatch.setattr(pop, "_hooks", hooks)
