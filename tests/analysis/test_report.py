@@ -73,12 +73,18 @@ def test_an_arm_reads_each_finished_runs_metric(tmp_path: Path) -> None:
     assert arm.mean == 12.0 and 11.0 <= arm.low <= arm.high <= 13.0
     assert [r.value for r in make_arm(res, "a", "spec/a/env=pp-5x5/seed*", "first_eval").runs] == [20.0, 18.0]
     assert [r.value for r in make_arm(res, "a", "spec/a/env=pp-5x5/seed*", "eval_mean").runs] == [16.0, 15.5]
+    # eval_at_N: the evaluation logged at iteration N (iterations 2 and 4 hold them); a run without one is left out
+    assert [r.value for r in make_arm(res, "a", "spec/a/env=pp-5x5/seed*", "eval_at_2").runs] == [20.0, 18.0]
+    assert [r.value for r in make_arm(res, "b", "spec/b/env=pp-5x5/seed*", "eval_at_4").runs] == [25.0, 26.0]
+    assert not make_arm(res, "a", "spec/a/env=pp-5x5/seed*", "eval_at_3").runs
     assert make_arm(res, "s", "other/a/env=pp-5x5/seed*").runs[0].value == 11.0  # through shared.json
     codes = [r.code for r in make_arm(res, "b", "spec/b/env=pp-5x5/seed*").runs]
     assert codes == ["0123456789ab", "before provenance"]
     assert not make_arm(res, "none", "spec/c/*/seed*").runs
     with pytest.raises(TeamGailError, match="unknown metric"):
         make_arm(res, "a", "spec/a/*/seed*", "best")
+    with pytest.raises(TeamGailError, match="unknown metric"):
+        make_arm(res, "a", "spec/a/*/seed*", "eval_at_x")
 
 
 CLAIMS = """

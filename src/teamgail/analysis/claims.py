@@ -6,7 +6,8 @@ each run's committed files (steps per episode, lower is better):
 - ``final``: the final policy on 1,000 fresh episodes (``final-eval-1000.json``, written by
   experiments/final_evals.py) where cached, else the run's last logged evaluation (100 episodes);
 - ``first_eval``: the first logged evaluation (where a run starts: pretraining's claim in §5.5);
-- ``eval_mean``: the mean of all logged evaluations (the area under the curve: sample efficiency, §5.4).
+- ``eval_mean``: the mean of all logged evaluations (the area under the curve: sample efficiency, §5.4);
+- ``eval_at_N``: the evaluation logged at iteration N (runs of different budgets compared at one budget).
 
 A *claim* (experiments/claims.toml) names two or more arms and what the thesis expects of them:
 ``lower`` (the first arm ends below every other) or ``similar`` (no arm apart from the others). Its
@@ -123,6 +124,20 @@ def eval_curve(run: Path) -> tuple[float, ...]:
 
 
 @functools.cache
+def eval_at(run: Path, iteration: int) -> float | None:
+    """The evaluation's mean steps per episode logged at ``iteration`` in ``run``/metrics.csv (None: none there)."""
+    with open(run / "metrics.csv", newline="") as f:
+        for row in csv.DictReader(f):
+            if row.get("eval_mean_steps") and float(row["iteration"]) == iteration:
+                return float(row["eval_mean_steps"])
+    return None
+
+
+def _known(metric: str) -> bool:
+    return metric in METRICS or (metric.startswith("eval_at_") and metric.removeprefix("eval_at_").isdigit())
+
+
+@functools.cache
 def run_value(run_dir: Path, metric: str) -> RunValue | None:
     """``metric`` of the run in ``run_dir`` (through shared.json), or None while it is unfinished.
 
@@ -142,6 +157,11 @@ def run_value(run_dir: Path, metric: str) -> RunValue | None:
             value, episodes = float(record["mean_steps"]), int(record["episodes"])
         else:
             value = float(summary["final_eval_mean_steps"])
+    elif metric.startswith("eval_at_"):
+        found = eval_at(src, int(metric.removeprefix("eval_at_")))
+        if found is None:
+            return None
+        value = found
     else:
         curve = eval_curve(src)
         if not curve:
@@ -157,8 +177,8 @@ def select(results: Path, pattern: str) -> list[Path]:
 
 def make_arm(results: Path, name: str, pattern: str, metric: str = "final") -> Arm:
     """The arm ``name``: the finished runs matching ``pattern`` under ``results`` and their mean and CI."""
-    if metric not in METRICS:
-        raise TeamGailError(f"unknown metric {metric!r} for arm {name!r}; use one of {', '.join(METRICS)}.")
+    if not _known(metric):
+        raise TeamGailError(f"unknown metric {metric!r} for arm {name!r}; use one of {', '.join(METRICS)}, eval_at_N.")
     values = [v for v in (run_value(d, metric) for d in select(results, pattern)) if v is not None]
     values.sort(key=lambda v: v.seed)
     if not values:
