@@ -225,7 +225,8 @@ def _collect(learner: Learner, hooks: Hooks) -> tuple[RolloutBuffer, Tensor, dic
     reward_fn, fit_reward = hooks.get("reward_fn"), hooks.get("fit_reward")
     with torch.no_grad():
         rewards = buf.rewards if reward_fn is None else reward_fn(buf)
-    learned = {} if reward_fn is None else {"imitation_reward": float(rewards.mean())}  # before normalisation
+    # The learned reward's mean per step and agent (absorbing-state rewards included), before normalisation.
+    learned = {} if reward_fn is None else {"imitation_reward": float(rewards.mean())}
     # 3. Normalise by the running std of the discounted return (reset at episode ends, no mean shift).
     if cfg.normalize_rewards:
         rewards = learner.normalizer(rewards, buf.done)
