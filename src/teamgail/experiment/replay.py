@@ -71,6 +71,13 @@ def evaluate_run(
 ) -> EpisodeStats:
     """Evaluate the run's latest (or best) checkpoint over ``episodes`` fresh episodes (on ``channel``: perfect)."""
     policy, cfg = load_run_policy(run_dir, checkpoint)
+    return _play(policy, cfg, episodes, seed, greedy, channel)
+
+
+def _play(
+    policy: TeamPolicy, cfg: TrainConfig, episodes: int, seed: int, greedy: bool, channel: ChannelConfig | None
+) -> EpisodeStats:
+    """``episodes`` fresh episodes of ``policy`` on the run's env, seeded with ``seed``, over ``channel``."""
     env = build_env(cfg, min(episodes, 100), seed)
     return evaluate_policy(policy, env, episodes, seed, greedy, channel=checked_channel(cfg, channel))
 
@@ -85,8 +92,7 @@ def evaluation_summary(
 ) -> str:
     """One line for ``teamgail eval``: steps per episode, success, and the env's own return, team and per agent."""
     policy, cfg = load_run_policy(run_dir, checkpoint)
-    ch = checked_channel(cfg, channel)
-    stats = evaluate_policy(policy, build_env(cfg, min(episodes, 100), seed), episodes, seed, greedy, channel=ch)
+    stats = _play(policy, cfg, episodes, seed, greedy, channel)
     team = stats.team_return
     agents = ", ".join(f"{a} {r:.3f}" for a, r in zip(policy.spec.agent_ids, stats.agent_returns, strict=True))
     return (

@@ -20,7 +20,7 @@ from teamgail.spaces import TeamSpec
 
 
 class EpisodeStore:
-    """The dataset at ``path`` that whole episodes are appended to, one provenance ``record`` for this session.
+    """The dataset at ``path`` that whole episodes are appended to, one provenance ``record`` for this recording.
 
     Every append reads the file as saved, adds the episode and writes the result through
     ``save_demonstrations`` (a temporary file, fsynced, then renamed over the old one), under an
@@ -41,9 +41,9 @@ class EpisodeStore:
             raise TeamGailError(f"the directory {self.path.parent} does not exist; create it first.")
         existing = self._load()
         self.episodes_before = 0 if existing is None else existing.num_episodes
-        """Episodes the file held when this session started."""
+        """Episodes the file held when this recording started."""
         self.saved = 0
-        """Episodes this session has appended."""
+        """Episodes this recording has appended."""
 
     def _load(self) -> Demonstrations | None:
         """The file as saved (checked against the env, its config included), or None when it does not exist yet."""
@@ -58,7 +58,7 @@ class EpisodeStore:
         return demos
 
     def episode_demos(self, episode: Episode, recorded: float) -> Demonstrations:
-        """One episode as validated Demonstrations carrying this session's provenance record."""
+        """One episode as validated Demonstrations carrying this recording's provenance record."""
         one = demonstrations_from_episodes([episode], self.meta)
         sources = EpisodeSources((self.record,), np.zeros(1, np.int64), np.full(1, recorded, np.float64))
         return dataclasses.replace(one, sources=sources)
