@@ -29,9 +29,10 @@ PARTS = {
     "discriminator steps": ("fit_reward", "teamgail"),
     "  of which their backward": ("backward", "_tensor"),
     "GAE with the current critic (per epoch)": ("compute_advantages", "teamgail"),
-    "minibatches cut from the rollout": ("_minibatch", "teamgail"),
-    "minibatches stacked over members": ("stack_members", "teamgail"),
-    "PPO minibatch steps (L_PPO+L_R+L_BC, backward, clip, Adam)": ("__call__", "algos/step"),
+    "  of which their compiled steps": ("__call__", "algos/imitation"),
+    "minibatches cut, dealt and stacked over members (per epoch)": ("epoch_minibatches", "teamgail"),
+    "extra-loss batches stacked over members": ("stack_members", "teamgail"),
+    "PPO and discriminator steps (loss, backward, clip, Adam)": ("__call__", "algos/step"),
 }
 """Label → (function name, a part of its file's path) whose cumulative time is reported."""
 

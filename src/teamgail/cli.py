@@ -212,8 +212,8 @@ def train(
         cfg: The run's configuration.
         out: Run directory (default runs/ENV-METHOD-seedSEED).
         resume: Continue the killed (or finished) run in this directory from its last checkpoint (with --compile,
-            and --iterations N to raise its budget to N iterations).
-        config: Start a fresh run from a saved config.json (with --out and --compile at most).
+            --device, and --iterations N to raise its budget to N iterations).
+        config: Start a fresh run from a saved config.json (with --out, --compile and --device at most).
         seeds: Train one run per seed, e.g. 0,1,2, as one population in one process (one batched model; each
             member's numbers equal its single run's): writes OUT/seed-S/ for each, a complete run directory.
             --resume OUT continues the whole population.
@@ -231,10 +231,10 @@ def train(
     if resume is not None or config is not None:
         saved_config_only(cfg, *(("--resume", ("iterations",)) if resume is not None else ("--config",)))
     if resume is not None:
-        compile = True if cfg.compile else None
-        summary = run.resume(resume, progress=progress, compile=compile, iterations=cfg.iterations)
+        compile, device = (True if cfg.compile else None), (None if cfg.device == "cpu" else cfg.device)
+        summary = run.resume(resume, progress=progress, compile=compile, iterations=cfg.iterations, device=device)
     elif config is not None:
-        summary = run.run_config(config, run_dir=out, progress=progress, compile=cfg.compile)
+        summary = run.run_config(config, run_dir=out, progress=progress, compile=cfg.compile, device=cfg.device)
     else:
         summary = run.train(cfg, run_dir=out, progress=progress)
     print(json.dumps(summary, indent=2))

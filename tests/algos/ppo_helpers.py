@@ -15,7 +15,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from teamgail.algos.ppo import Minibatch, PPOConfig
+from teamgail.algos.minibatches import Minibatch
+from teamgail.algos.ppo import PPOConfig
 from teamgail.algos.rollout import RolloutBuffer
 from teamgail.nn import CentralCritic, TeamPolicy
 from teamgail.spaces import AgentClass, TeamSpec

@@ -34,13 +34,20 @@ def _one_iteration(compile: bool) -> tuple[dict[str, float], dict[str, torch.Ten
     stats = train_iteration(learner, **imitation.hooks())
     params = {f"policy.{k}": v.detach().clone() for k, v in learner.policy.state_dict().items()}
     params.update({f"critic.{k}": v.detach().clone() for k, v in learner.critic.state_dict().items()})
+    # The discriminator's steps are compiled too (DiscriminatorProgram): its weights and Adam moments.
+    params.update({f"disc.{k}": v.detach().clone() for k, v in imitation.trainer.disc.state_dict().items()})
+    opt = imitation.trainer.optimizer
+    assert opt is not None
+    for i, state in enumerate(opt.state_dict()["state"].values()):
+        params.update({f"disc_adam.{i}.{k}": v.detach().clone() for k, v in state.items()})
     return stats, params
 
 
 def test_compiled_update_matches_eager() -> None:
     eager_stats, eager_params = _one_iteration(compile=False)
     comp_stats, comp_params = _one_iteration(compile=True)
-    for key in ("policy_loss", "value_loss", "entropy", "approx_kl", "rec_loss", "bc_loss", "grad_norm"):
+    keys = ("policy_loss", "value_loss", "entropy", "approx_kl", "rec_loss", "bc_loss", "grad_norm", "disc_loss")
+    for key in (*keys, "disc_acc_expert", "disc_acc_policy", "disc_logit_expert", "disc_logit_policy", "disc_steps"):
         assert comp_stats[key] == pytest.approx(eager_stats[key], rel=1e-4, abs=1e-6), key
     assert eager_params and eager_params.keys() == comp_params.keys()
     for name, p in eager_params.items():

@@ -7,14 +7,12 @@ from types import SimpleNamespace
 import pytest
 import torch
 
+from teamgail.algos.minibatches import minibatch, rollout_segments, to_segments
 from teamgail.algos.ppo import (
     PPOConfig,
-    _minibatch,
-    _segments,
     compute_advantages,
     minibatches_per_epoch,
     ppo_loss,
-    to_segments,
 )
 from teamgail.algos.returns import gae
 from teamgail.algos.rollout import collect_rollout
@@ -90,8 +88,8 @@ def test_reconstruction_reduction_reaches_the_loss_term(demos) -> None:
         assert imitation.terms is not None
         rewards = torch.zeros_like(buf.logp)
         adv, ret = compute_advantages(learner.critic, buf, rewards, learner.cfg)
-        seg = _segments(buf)
-        mb = _minibatch(seg, to_segments(adv, 8), to_segments(ret, 8), torch.arange(8))
+        seg = rollout_segments(buf)
+        mb = minibatch(seg, to_segments(adv, 8), to_segments(ret, 8), torch.arange(8))
         _, _, mb = ppo_loss(learner.policy, learner.critic, mb, learner.cfg)
         modules = torch.nn.ModuleDict(imitation.terms.modules())
         _, stats = imitation.terms.loss(learner.policy, modules, mb, imitation.terms.batch())

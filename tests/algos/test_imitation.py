@@ -15,7 +15,7 @@ from torch import nn
 from teamgail.algos import PPOConfig, collect_rollout, make_learner, ppo_loss, start_carry, train_iteration
 from teamgail.algos.bc import bc_loss
 from teamgail.algos.imitation import Imitation
-from teamgail.algos.ppo import Minibatch, to_segments
+from teamgail.algos.minibatches import Minibatch, to_segments
 from teamgail.data.collect import collect_demonstrations
 from teamgail.data.samplers import demo_sampler, segment_sampler
 from teamgail.discriminators import DiscriminatorTrainer, discriminator_loss, make_discriminator

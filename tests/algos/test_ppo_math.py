@@ -15,15 +15,14 @@ import torch
 from ppo_helpers import SPEC, gather_minibatch, models, naive_gae, random_buffer, reference_loss
 from torch import nn
 
-from teamgail.algos import ppo as ppo_mod
+from teamgail.algos import minibatches as mb_mod
+from teamgail.algos.minibatches import Minibatch, to_segments
 from teamgail.algos.ppo import (
-    Minibatch,
     PPOConfig,
     PPOObjective,
     compute_advantages,
     normalize_per_agent,
     ppo_loss,
-    to_segments,
 )
 from teamgail.algos.returns import gae
 
@@ -220,7 +219,7 @@ def test_minibatches_gather_the_same_segments_as_the_reference() -> None:
     adv, ret = naive_gae(buf, critic, buf.rewards, CFG.gamma, CFG.gae_lambda)
     idx = torch.tensor([2, 1])
     seg = buf.segment_length
-    got = ppo_mod._minibatch(ppo_mod._segments(buf), to_segments(adv, seg), to_segments(ret, seg), idx)
+    got = mb_mod.minibatch(mb_mod.rollout_segments(buf), to_segments(adv, seg), to_segments(ret, seg), idx)
     want = gather_minibatch(buf, adv, ret, idx)
     for name in ("actions", "old_logp", "advantages", "returns", "starts", "h0", "segments"):
         assert torch.equal(getattr(got, name), getattr(want, name)), name

@@ -16,6 +16,7 @@ import torch
 from ppo_helpers import models, random_buffer, reference_update
 from torch import nn
 
+from teamgail.algos import minibatches as mb_mod
 from teamgail.algos import ppo as ppo_mod
 from teamgail.algos import step as step_mod
 from teamgail.algos.ppo import PPOConfig, PPOObjective, ppo_update
@@ -183,10 +184,10 @@ def test_extra_terms_are_drawn_stepped_and_handed_back_once_per_step(compiled: b
 def _exact_logp(member, buf) -> torch.Tensor:
     """The member's own log-probs on the buffer (ratio exactly 1 before any update)."""
     policy = member[0]
-    mb_all = ppo_mod._minibatch(
-        ppo_mod._segments(buf),
-        ppo_mod.to_segments(buf.rewards, buf.segment_length),
-        ppo_mod.to_segments(buf.rewards, buf.segment_length),
+    mb_all = mb_mod.minibatch(
+        mb_mod.rollout_segments(buf),
+        mb_mod.to_segments(buf.rewards, buf.segment_length),
+        mb_mod.to_segments(buf.rewards, buf.segment_length),
         torch.arange(buf.h_seg.shape[0] * buf.h_seg.shape[1]),
     )
     with torch.no_grad():

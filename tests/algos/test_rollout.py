@@ -5,7 +5,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from teamgail.algos.ppo import Minibatch, PPOConfig, compute_advantages, ppo_loss, to_segments
+from teamgail.algos.minibatches import Minibatch, to_segments
+from teamgail.algos.ppo import PPOConfig, compute_advantages, ppo_loss
 from teamgail.algos.rollout import RolloutBuffer, collect_rollout, start_carry
 from teamgail.envs.base import BatchedEnv
 from teamgail.envs.debug import make_relay

@@ -10,7 +10,8 @@ import pytest
 import torch
 
 from teamgail.algos import step as step_mod
-from teamgail.algos.ppo import PPOConfig, _minibatch, _segments, compute_advantages, ppo_loss, to_segments
+from teamgail.algos.minibatches import minibatch, rollout_segments, to_segments
+from teamgail.algos.ppo import PPOConfig, compute_advantages, ppo_loss
 from teamgail.algos.rollout import collect_rollout, start_carry
 from teamgail.cli import main
 from teamgail.envs.registry import make_env
@@ -40,11 +41,11 @@ def _replay(comm: str, channel: ChannelConfig, drop_draws: bool = False) -> tupl
     critic = CentralCritic(env.spec, 16, generator=gen)
     cfg = PPOConfig(rollout_steps=STEPS, segments_per_minibatch=32)
     adv, ret = compute_advantages(critic, buf, buf.rewards, cfg)
-    seg = _segments(buf)
-    mb = _minibatch(seg, to_segments(adv, SEG), to_segments(ret, SEG), torch.arange(seg["h0"].shape[0]))
+    seg = rollout_segments(buf)
+    mb = minibatch(seg, to_segments(adv, SEG), to_segments(ret, SEG), torch.arange(seg["h0"].shape[0]))
     if drop_draws:  # resampling instead of replaying: what the stored draws are for
         fresh = collect_rollout(env, policy, carry, STEPS, gen, SEG)[0]
-        mb = mb._replace(channel=_minibatch(_segments(fresh), mb.advantages, mb.returns, mb.segments).channel)
+        mb = mb._replace(channel=minibatch(rollout_segments(fresh), mb.advantages, mb.returns, mb.segments).channel)
     with torch.no_grad():
         _, stats, mb = ppo_loss(policy, critic, mb, cfg)
     assert mb.out is not None

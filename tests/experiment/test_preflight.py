@@ -7,6 +7,7 @@ import shutil
 from pathlib import Path
 
 import pytest
+import torch
 
 from teamgail.algos.ppo import PPOConfig
 from teamgail.errors import TeamGailError
@@ -23,7 +24,7 @@ def _broken_factory() -> None:
 @pytest.mark.parametrize(
     ("change", "words"),
     [
-        ({"device": "cuda"}, "'cuda'"),
+        ({"device": "cuda"}, "--device cuda needs an accelerator"),
         ({"compile": True}, "needs a C\\+\\+ compiler"),
         ({"env": "test_preflight:_broken_factory"}, "licence expired"),
         ({"env": "examples.speaker_listener:make_env", "method": "ours"}, "no built-in expert"),
@@ -34,6 +35,7 @@ def test_a_refused_run_writes_nothing(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, change: dict, words: str
 ) -> None:
     monkeypatch.setattr(shutil, "which", lambda name: None)  # no C++ compiler on this machine
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)  # and no accelerator
     monkeypatch.syspath_prepend(str(Path(__file__).parent))
     with pytest.raises(TeamGailError, match=words):
         run_mod.train(dataclasses.replace(TINY, **change), run_dir=tmp_path / "run")

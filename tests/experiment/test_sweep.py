@@ -119,13 +119,14 @@ def test_bad_specs_fail_with_one_clear_error(tmp_path: Path, body: str, needle: 
         ("disc_schedule", 6),
         ("channel", 108),
         ("channel_pcp5", 9),
+        ("unbiased", 20),
     ],
 )
 def test_checked_in_specs_validate(tmp_path: Path, name: str, trials: int) -> None:
     spec = load_spec(EXPERIMENTS / f"{name}.toml", results=tmp_path)
     assert len(spec.trials) == trials
     seeds = {t.seed for t in spec.trials}
-    assert seeds == {0} if name == "table2" else seeds == {0, 1, 2}
+    assert seeds == {"table2": {0}, "unbiased": set(range(5))}.get(name, {0, 1, 2})
 
 
 def test_every_checked_in_spec_is_validated_above() -> None:

@@ -198,7 +198,6 @@ CASES: list[tuple[list[str], list[str]]] = [
     (["plot"], ["results directory"]),
     (["plot", "{w}/dir", "{w}/dir"], ["--out"]),
     # every refusal of train comes before its run directory, config.json or demo cache is written
-    ([*TRAIN, "--device", "cuda"], ["'cuda'", "--device cpu"]),
     ([*TRAIN, "--method", "rl", "--demos", "{w}/pp.h5"], ["ignore --demos", "--imitation.bc"]),
     ([*TRAIN, "--env", USER_ENV, "--method", "ours"], ["no built-in expert", "--demos"]),
     ([*TRAIN, "--env", "no_such_pkg_xyz:make", "--method", "ours"], ["No module named 'no_such_pkg_xyz'"]),
@@ -214,6 +213,14 @@ CASES: list[tuple[list[str], list[str]]] = [
     ([*TRAIN, "--out", "{w}/" + LONG], ["file name too long"]),
     (["inspect", "{w}/" + DEEP], ["file name too long"]),
 ]
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="an accelerator is present")
+def test_device_cuda_without_an_accelerator_is_refused_before_anything_is_written(ws: Path) -> None:
+    before = snapshot(ws)
+    argv = [a.format(w=ws) for a in TRAIN]
+    assert_one_line_error(run_cli(*argv, "--device", "cuda"), "--device cuda needs an accelerator", "--device cpu")
+    assert snapshot(ws) == before
 
 
 @pytest.mark.parametrize(("argv", "needles"), CASES, ids=[" ".join(a[:3]) for a, _ in CASES])

@@ -15,17 +15,19 @@ discriminator, the reverse model, the samplers and their generators, all in ``st
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import torch
 from torch import Tensor, nn
 
 from teamgail.algos.bc import bc_log_probs
-from teamgail.algos.ppo import Minibatch
+from teamgail.algos.minibatches import Minibatch
 from teamgail.algos.rollout import RolloutBuffer
+from teamgail.algos.step import PopulationStep, stack_members
 from teamgail.algos.trainer import Hooks
 from teamgail.data.samplers import DemoSegments, SegmentSampler, TransitionSampler, rollout_sampler
-from teamgail.discriminators import DiscriminatorTrainer, imitation_reward, steps_per_rollout
+from teamgail.discriminators import DiscriminatorLoss, DiscriminatorTrainer, imitation_reward, steps_per_rollout
 from teamgail.discriminators.absorbing import AbsorbingState, absorbing_share
 from teamgail.discriminators.rewards import RewardTransform, log_d
 from teamgail.errors import TeamGailError
@@ -80,6 +82,37 @@ class AuxTerms:
             self.bc.carry(stats["_bc_h_last"])
 
 
+class DiscriminatorProgram:
+    """``DiscriminatorTrainer.step`` as one functional program, compiled and/or on an accelerator: L_D's forward and
+    backward and the trainer's own Adam, through the functional step of the PPO update (``PopulationStep``, K = 1,
+    no clipping: an infinite norm bound).
+
+    The eager step is ~30 small kernels and three dispatches of Adam per discriminator step, 32 of them per
+    easy iteration (192 on the minibatch schedule); compiled, they fuse. Wrap the steps of one iteration
+    in ``with program:`` — the parameters and Adam moments live stacked (on ``device``) between entry and exit.
+    """
+
+    def __init__(self, trainer: DiscriminatorTrainer, compile: bool, device: str) -> None:
+        assert trainer.optimizer is not None, "an untrained discriminator takes no steps"
+        self.program = PopulationStep(
+            [DiscriminatorLoss(trainer.disc)], [trainer.optimizer], math.inf, compile=compile, device=device
+        )
+
+    def __enter__(self) -> DiscriminatorProgram:
+        self.program.begin()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.program.end()
+
+    def __call__(
+        self, policy_batch: tuple[dict[str, Tensor], Tensor], expert_batch: tuple[dict[str, Tensor], Tensor]
+    ) -> dict[str, Tensor]:
+        """One Adam step on L_D for a policy and an expert batch; the same stats as ``DiscriminatorTrainer.step``."""
+        stats = self.program(*stack_members([(*policy_batch, *expert_batch)]))
+        return {k: v[0] for k, v in stats.items() if k != "grad_norm"}
+
+
 class Imitation:
     """Discriminator reward, discriminator training and the auxiliary losses of one imitation run."""
 
@@ -99,12 +132,15 @@ class Imitation:
         expert_absorbing_share: float = 0.0,
         disc_steps: int | None = None,
         rec_reduction: str = "mean",
+        compile: bool = False,
+        device: str = "cpu",
     ) -> None:
         """``expert`` samples demo transitions (None only for an untrained discriminator); ``generator`` shuffles
         the rollout's transitions; ``rec_weight`` λ1 needs ``reverse``; ``bc_weight`` λ2 > 0 needs ``bc``;
         ``absorbing`` turns on absorbing
         states, ``expert_absorbing_share`` being the demos' share of absorbing transitions (``absorbing_share``);
-        ``disc_steps`` discriminator steps per iteration (None: ``rollout_steps // disc_batch``)."""
+        ``disc_steps`` discriminator steps per iteration (None: ``rollout_steps // disc_batch``); ``compile``,
+        ``device``: the discriminator steps as one compiled program and where it runs (``DiscriminatorProgram``)."""
         if disc_steps is not None and disc_steps < 1:
             raise TeamGailError(f"disc_steps must be a positive integer, got {disc_steps}.")
         if trainer.optimizer is not None and expert is None:
@@ -119,6 +155,9 @@ class Imitation:
         self.transform, self.reverse, self.rec_weight = transform, reverse, rec_weight
         self.bc, self.bc_weight, self.disc_batch, self.disc_steps = bc, bc_weight, disc_batch, disc_steps
         self.absorbing, self.expert_absorbing_share = absorbing, expert_absorbing_share
+        self.compile, self.device = compile, device
+        self._disc_program: DiscriminatorProgram | None = None
+        """Built at the first discriminator step when compiled or off the CPU (the lazy compile happens there)."""
         terms = AuxTerms(reverse, rec_weight, bc, bc_weight, rec_reduction)
         self.terms = terms if rec_weight > 0 or bc_weight > 0 else None
         """λ1·L_R + λ2·L_BC, added to L_PPO in each minibatch step (None when both weights are 0)."""
@@ -135,7 +174,13 @@ class Imitation:
         rollout and the demos."""
         policy_side = rollout_sampler(buf, self.generator)
         steps = self.disc_steps or steps_per_rollout(buf.num_steps, self.disc_batch)
-        stats = self.trainer.train(policy_side, self.expert, steps, self.disc_batch)
+        if not (self.compile or self.device != "cpu") or self.trainer.optimizer is None:
+            stats = self.trainer.train(policy_side, self.expert, steps, self.disc_batch)
+        else:
+            if self._disc_program is None:
+                self._disc_program = DiscriminatorProgram(self.trainer, self.compile, self.device)
+            with self._disc_program as step:
+                stats = self.trainer.train(policy_side, self.expert, steps, self.disc_batch, step=step)
         if self.absorbing is not None:
             stats |= self.absorbing.fit(self.expert_absorbing_share, absorbing_share(buf.terminated), steps)
         return stats

@@ -12,18 +12,18 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, NamedTuple, Protocol
+from typing import Any, Protocol
 
 import torch
 from torch import Tensor, nn
 
+from teamgail.algos.minibatches import Minibatch, epoch_minibatches, rollout_segments, to_segments
 from teamgail.algos.returns import gae, next_values
 from teamgail.algos.rollout import RolloutBuffer
-from teamgail.algos.step import PopulationStep, stack_members
+from teamgail.algos.step import PopulationStep, member_slice, stack_members
 from teamgail.errors import TeamGailError
-from teamgail.nn.channel import ChannelDraws
 from teamgail.nn.critic import CentralCritic
-from teamgail.nn.policy import TeamPolicy, UnrollOut, entropy, log_probs
+from teamgail.nn.policy import TeamPolicy, entropy, log_probs
 
 
 @dataclass(frozen=True)
@@ -81,31 +81,6 @@ class PPOConfig:
             raise TeamGailError(f"PPOConfig.target_kl must be positive and finite (or None), got {self.target_kl}.")
 
 
-class Minibatch(NamedTuple):
-    """B segments of L whole-team steps, time-major, plus the current policy's forward pass on them."""
-
-    obs: dict[str, Tensor]
-    """{class: [L, B, N_c, O_c]}."""
-    actions: Tensor
-    """long [L, B, N]."""
-    old_logp: Tensor
-    """[L, B, N] behaviour log-probs."""
-    advantages: Tensor
-    """[L, B, N] GAE advantages (not yet normalised)."""
-    returns: Tensor
-    """[L, B, N] value targets."""
-    starts: Tensor
-    """bool [L, B] episode starts (GRU zeroed there)."""
-    h0: Tensor
-    """[B, N, H] stored GRU states at the segment starts."""
-    segments: Tensor
-    """long [B] segment ids s = k·E + e (segment k of copy e) into the rollout."""
-    out: UnrollOut | None = None
-    """The policy's ``unroll`` on this minibatch with the current parameters (logits, messages)."""
-    channel: ChannelDraws | None = None
-    """The channel draws the rollout made on these segments ([L, B, ...]; ``prev`` [B, N, M]), replayed exactly."""
-
-
 class ExtraLoss(Protocol):
     """Loss terms added to L_PPO in every minibatch step (e.g. λ1·L_R + λ2·L_BC), differentiated with it.
 
@@ -132,13 +107,6 @@ class ExtraLoss(Protocol):
     def advance(self, stats: dict[str, Tensor]) -> None:
         """After a step: consume what ``loss`` handed back in ``stats`` (keys starting with ``_``)."""
         ...
-
-
-def to_segments(x: Tensor, length: int) -> Tensor:
-    """[T, E, ...] -> [L, S, ...] with S = (T/L)·E and segment s = k·E + e holding steps kL..kL+L-1 of copy e."""
-    t, e = x.shape[:2]
-    k = t // length
-    return x.reshape(k, length, e, *x.shape[2:]).transpose(0, 1).reshape(length, k * e, *x.shape[2:])
 
 
 @torch.no_grad()
@@ -215,46 +183,6 @@ class PPOObjective(nn.Module):
         return loss, stats
 
 
-def _minibatch(seg: dict[str, Any], adv: Tensor, ret: Tensor, idx: Tensor) -> Minibatch:
-    """Segments ``idx`` of a rollout cut by ``to_segments`` (``seg``: obs, actions, old_logp, starts, h0)."""
-    return Minibatch(
-        obs={k: v[:, idx] for k, v in seg["obs"].items()},
-        actions=seg["actions"][:, idx],
-        old_logp=seg["old_logp"][:, idx],
-        advantages=adv[:, idx],
-        returns=ret[:, idx],
-        starts=seg["starts"][:, idx],
-        h0=seg["h0"][idx],
-        segments=idx,
-        channel=ChannelDraws(*(_pick(x, idx, i) for i, x in enumerate(seg["channel"]))),
-    )
-
-
-def _pick(x: Tensor | None, idx: Tensor, field: int) -> Tensor | None:
-    """Segments ``idx`` of one channel-draw field: [L, S, ...] (noise, hear) or [S, ...] (prev, field 2)."""
-    return None if x is None else (x[idx] if field == 2 else x[:, idx])
-
-
-def _segments(buf: RolloutBuffer) -> dict[str, Any]:
-    length = buf.segment_length
-    return {
-        "obs": {k: to_segments(v, length) for k, v in buf.obs.items()},
-        "actions": to_segments(buf.actions, length),
-        "old_logp": to_segments(buf.logp, length),
-        "starts": to_segments(buf.starts, length),
-        "h0": buf.h_seg.reshape(-1, *buf.h_seg.shape[2:]),  # [S, N, H], same s = k·E + e order
-        "channel": _channel_segments(buf),
-    }
-
-
-def _channel_segments(buf: RolloutBuffer) -> ChannelDraws:
-    """The rollout's channel draws cut like its observations (every field None on the perfect channel)."""
-    d = buf.channel_draws()
-    cut = [None if x is None else to_segments(x, buf.segment_length) for x in (d.noise, d.hear)]
-    prev = None if d.prev is None else d.prev.reshape(-1, *d.prev.shape[2:])  # [S, N, M], like h0
-    return ChannelDraws(cut[0], cut[1], prev)
-
-
 def ppo_update(
     step: PopulationStep,
     objectives: Sequence[PPOObjective],
@@ -272,10 +200,9 @@ def ppo_update(
     """
     cfg = objectives[0].cfg
     k_members = len(objectives)
-    segs = [_segments(buf) for buf in bufs]
+    segs = [rollout_segments(buf) for buf in bufs]
     n_seg, b = segs[0]["h0"].shape[0], cfg.batch_segments
-    totals: list[dict[str, Tensor]] = [{} for _ in objectives]
-    updates = [0] * k_members
+    steps: list[tuple[dict[str, Tensor], Tensor]] = []  # each step's stats [K] and which members took it
     active = torch.ones(k_members, dtype=torch.bool)
     extra_batches: list[Any] = [None] * k_members
     for _ in range(cfg.epochs):
@@ -289,12 +216,12 @@ def ppo_update(
         # A stopped member draws nothing more from its generator, as it would alone (it placeholds with arange).
         perms = [torch.randperm(n_seg, generator=g) if on else torch.arange(n_seg) for g, on in zip(generators, active)]
         step.begin()
-        for i in range(0, n_seg, b):
-            mbs = [_minibatch(sg, adv, ret, perm[i : i + b]) for sg, (adv, ret), perm in zip(segs, cut, perms)]
+        for mbs in epoch_minibatches(segs, cut, perms, b):  # each stacked over the members: [K, L, B, ...]
             if cfg.target_kl is not None:
                 step.end()  # the checks run on the members' current parameters
-                for k, (o, mb) in enumerate(zip(objectives, mbs)):
+                for k, o in enumerate(objectives):
                     with torch.no_grad():
+                        mb = member_slice(mbs, k)
                         kl = float(ppo_loss(o.policy, o.critic, mb, cfg)[1]["approx_kl"]) if active[k] else 0.0
                     if kl > cfg.target_kl:
                         active[k] = False  # it has moved far enough from the policy that collected its rollout
@@ -304,20 +231,26 @@ def ppo_update(
             for k, o in enumerate(objectives):  # a stopped member's sampler is not advanced: it repeats its batch
                 if active[k] and o.extra is not None:
                     extra_batches[k] = o.extra.batch()
-            batch = stack_members(mbs), None if objectives[0].extra is None else stack_members(extra_batches)
+            batch = mbs, None if objectives[0].extra is None else stack_members(extra_batches)
             stats = step(*batch, active=active.clone())
             for k, o in enumerate(objectives):
-                if not active[k]:
-                    continue
-                mine = {key: v[k] for key, v in stats.items()}
-                if o.extra is not None:
-                    o.extra.advance(mine)
-                for key, v in mine.items():
-                    if not key.startswith("_"):
-                        totals[k][key] = totals[k][key] + v if key in totals[k] else v
-                updates[k] += 1
+                if active[k] and o.extra is not None:
+                    o.extra.advance({key: v[k] for key, v in stats.items() if key.startswith("_")})
+            steps.append((stats, active.clone()))
         step.end()
+    return _mean_stats(steps, k_members)
+
+
+def _mean_stats(steps: list[tuple[dict[str, Tensor], Tensor]], k_members: int) -> list[dict[str, float]]:
+    """Each member's stats (the ``_``-prefixed ones left out) averaged over the steps it took, and ``ppo_updates``,
+    the count of those steps; ``steps`` holds each step's stats [K] and its ``active`` mask [K]."""
+    if not steps:
+        return [{"ppo_updates": 0.0} for _ in range(k_members)]
+    took = torch.stack([on for _, on in steps])  # [steps, K]
+    counts = [int(c) for c in took.sum(0)]
+    keys = [key for key in steps[0][0] if not key.startswith("_")]
+    sums = {key: torch.where(took, torch.stack([s[key] for s, _ in steps]), 0.0).sum(0) for key in keys}
     return [
-        {**{key: float(v) / max(n, 1) for key, v in tot.items()}, "ppo_updates": float(n)}
-        for tot, n in zip(totals, updates)
+        {**{key: float(sums[key][k]) / n for key in keys}, "ppo_updates": float(n)} if n else {"ppo_updates": 0.0}
+        for k, n in enumerate(counts)
     ]

@@ -6,6 +6,8 @@ as one graph. Here the gradient comes from ``torch.func.grad`` of a ``functional
 loss module, vmapped over the K members of a population (a single run is K = 1), and the clip
 and the Adam update are written on the stacked parameter tensors [K, ...], so the whole step is
 one traceable function that ``torch.compile`` turns into one fused program (docs/performance.md).
+On an accelerator (``device`` cuda) the stacked tensors live there: the step runs on it, compiled
+or not, while the members' modules, optimisers and checkpoints stay on the CPU with the rollouts.
 
 Each member keeps its own modules and its own ``torch.optim.Adam``: ``begin`` stacks their
 parameters and Adam state (``exp_avg``, ``exp_avg_sq``, ``step``) into [K, ...] tensors, the
@@ -31,6 +33,8 @@ _ADAM_KEYS = ("exp_avg", "exp_avg_sq", "step")
 
 def stack_members(batches: Sequence[Any]) -> Any:
     """The members' batches (equal pytrees of tensors; None leaves stay None) stacked into one [K, ...] pytree."""
+    if len(batches) == 1:  # a single run: views, no copies
+        return tree_map(lambda x: None if x is None else x.unsqueeze(0), batches[0])
     return tree_map(lambda *xs: None if xs[0] is None else torch.stack(xs), batches[0], *batches[1:])
 
 
@@ -117,6 +121,7 @@ class PopulationStep:
         optimizers: Sequence[torch.optim.Optimizer],
         max_grad_norm: float,
         compile: bool = False,
+        device: str = "cpu",
     ) -> None:
         self.names = [n for n, _ in modules[0].named_parameters()]
         self.members = [[p for _, p in m.named_parameters()] for m in modules]
@@ -159,6 +164,9 @@ class PopulationStep:
             return {**stats, "grad_norm": clip_and_adam(*held, state, lr, active, hyper, all_grads=grads)}
 
         self.compile, self.modules, self.max_grad_norm = compile, list(modules), max_grad_norm
+        self.device = torch.device(device)
+        # The functional program (stacked tensors) runs when compiled or off the CPU; else per-member autograd.
+        self.functional = compile or self.device.type != "cpu"
         self._update = maybe_compile(update, compile)
         self._stacked: tuple[list[Tensor], list[list[Tensor]]] | None = None
         self._began = False
@@ -171,14 +179,15 @@ class PopulationStep:
     def begin(self) -> None:
         """Stack the members' parameters and Adam state into [K, ...] tensors (the steps update those)."""
         self._began = True
-        if not self.compile:  # eager steps update each member's own tensors in place
+        if not self.functional:  # eager steps update each member's own tensors in place
             return
+        dev = self.device
         with torch.no_grad():
-            params = [torch.stack(ps) for ps in zip(*self.members)]
+            params = [torch.stack(ps).to(dev) for ps in zip(*self.members)]
             held = [[ps[i] for i in self.trainable] for ps in self.members]
             states = [[_adam_state(opt, p) for p in ps] for opt, ps in zip(self.optimizers, held)]
             n_held = len(self.trainable)
-            state = [[torch.stack([s[i][key] for s in states]) for i in range(n_held)] for key in _ADAM_KEYS]
+            state = [[torch.stack([s[i][key] for s in states]).to(dev) for i in range(n_held)] for key in _ADAM_KEYS]
         self._stacked = (params, state)
 
     def end(self) -> None:
@@ -189,6 +198,8 @@ class PopulationStep:
             return
         params, state = self._stacked
         with torch.no_grad():
+            if self.device.type != "cpu":  # one transfer per tensor back to the members' CPU modules
+                params, state = [p.cpu() for p in params], [[s.cpu() for s in group] for group in state]
             for k, (opt, ps) in enumerate(zip(self.optimizers, self.members)):
                 torch._foreach_copy_(list[Tensor](ps), [p[k] for p in params])
                 for key, stacked in zip(_ADAM_KEYS, state):
@@ -200,13 +211,18 @@ class PopulationStep:
         """One step of every member on its slice of ``batch``; a member with ``active`` [K] False is left as it is."""
         assert self._began, "call begin() first"
         on = torch.ones(self.size, dtype=torch.bool) if active is None else active
-        if not self.compile:
+        if not self.functional:
             return self._eager(batch, on)
         assert self._stacked is not None
         params, state = self._stacked
         # The rates as a tensor: a changed ``param_groups`` rate (e.g. set by a sweep) needs no recompile.
         lr = torch.tensor([float(opt.param_groups[0]["lr"]) for opt in self.optimizers], dtype=torch.float32)
-        return self._update(params, state, lr, on, batch)
+        if self.device.type == "cpu":
+            return self._update(params, state, lr, on, batch)
+        dev = self.device
+        batch = tree_map(lambda x: None if x is None else x.to(dev, non_blocking=True), batch)
+        stats = self._update(params, state, lr.to(dev), on.to(dev), batch)
+        return {k: v.cpu() for k, v in stats.items()}  # the stats join the CPU side (BC carries, the logs)
 
     def _eager(self, batch: tuple[Any, ...], on: Tensor) -> dict[str, Tensor]:
         """Without compilation: each member's gradient by plain autograd on its own module, then

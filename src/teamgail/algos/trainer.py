@@ -56,6 +56,8 @@ class Learner:
     """Transitions collected so far."""
     compile: bool = False
     """``torch.compile`` the minibatch step (how the run executes, not what it computes; not checkpointed)."""
+    device: str = "cpu"
+    """Where the minibatch steps run (``cuda``: on the accelerator; the modules stay on the CPU; not checkpointed)."""
     _alone: dict[int, Population] = field(default_factory=dict, repr=False)
     """The population of this learner alone, per extra-loss object (by id), built on first use (not state)."""
 
@@ -142,13 +144,17 @@ class Population:
                 first.cfg.epochs,
             ) or lrn.env.num_envs != first.env.num_envs:
                 raise TeamGailError("the members of a population need the same rollout, segment and minibatch shape.")
+            if lrn.device != first.device:
+                raise TeamGailError(
+                    f"the members of a population train on one device, not {first.device} and {lrn.device}."
+                )
         self.members = list(members)
         self.objectives = [
             PPOObjective(m.learner.policy, m.learner.critic, m.learner.cfg, m.hooks.get("extra_loss")) for m in members
         ]
         optimizers = [m.learner.optimizer for m in members]
         try:
-            self.step = PopulationStep(self.objectives, optimizers, first.cfg.max_grad_norm, compile)
+            self.step = PopulationStep(self.objectives, optimizers, first.cfg.max_grad_norm, compile, first.device)
         except ValueError as err:
             raise TeamGailError(f"these runs cannot train as one population: {err}") from None
 
@@ -199,8 +205,10 @@ def make_learner(
     seed: int,
     extra_modules: Sequence[nn.Module] = (),
     compile: bool = False,
+    device: str = "cpu",
 ) -> Learner:
-    """One Adam over policy + critic + ``extra_modules``; seeded env and sampler; ``compile``: compiled steps."""
+    """One Adam over policy + critic + ``extra_modules``; seeded env and sampler; ``compile``: compiled steps;
+    ``device``: where the steps run (a torch device the caller has checked, e.g. ``experiment.device``)."""
     rollout_length(cfg.rollout_steps, env.num_envs, cfg.segment_length)  # fail early on a bad shape
     # Unique parameters in a fixed order (a module shared by two roles is optimised once).
     params = list({id(p): p for m in (policy, critic, *extra_modules) for p in m.parameters()}.values())
@@ -211,7 +219,9 @@ def make_learner(
     normalizer = ReturnNormalizer(cfg.gamma)
     if compile:
         check_compiler()  # fail before the run starts, not at the first update
-    return Learner(env, policy, critic, cfg, params, optimizer, normalizer, carry, generator, compile=compile)
+    return Learner(
+        env, policy, critic, cfg, params, optimizer, normalizer, carry, generator, compile=compile, device=device
+    )
 
 
 def _collect(learner: Learner, hooks: Hooks) -> tuple[RolloutBuffer, Tensor, dict[str, float], float]:

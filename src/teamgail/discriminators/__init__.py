@@ -14,6 +14,7 @@ import torch
 
 from teamgail.discriminators.base import (
     Discriminator,
+    DiscriminatorLoss,
     DiscriminatorTrainer,
     Sampler,
     Transitions,
@@ -55,6 +56,7 @@ __all__ = [
     "REWARD_KINDS",
     "CentralDiscriminator",
     "Discriminator",
+    "DiscriminatorLoss",
     "DiscriminatorTrainer",
     "LocalDiscriminator",
     "MixedDiscriminator",

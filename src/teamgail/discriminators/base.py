@@ -34,6 +34,9 @@ class Transitions(NamedTuple):
 
 Sampler = Callable[[int], tuple[dict[str, Tensor], Tensor]]
 """``sampler(batch)`` -> (obs {class: [batch, N_c, O_c]}, actions long [batch, N]); a ``Transitions`` fits."""
+StepFn = Callable[[tuple[dict[str, Tensor], Tensor], tuple[dict[str, Tensor], Tensor]], dict[str, Tensor]]
+"""``step(policy_batch, expert_batch)`` -> detached stats: one update on L_D (``DiscriminatorTrainer.step``, or
+the same step compiled as one program by ``algos.imitation``)."""
 
 
 def mlp(in_dim: int, hidden: int, out_dim: int = 1) -> nn.Sequential:
@@ -45,7 +48,12 @@ def mlp(in_dim: int, hidden: int, out_dim: int = 1) -> nn.Sequential:
 
 def one_hot_actions(spec: TeamSpec, actions: Tensor, dtype: torch.dtype) -> dict[str, Tensor]:
     """Per class the one-hot actions {class: [..., N_c, A_c]} of actions long [..., N]."""
-    return {c.name: F.one_hot(actions[..., spec.class_slices[c.name]], c.n_actions).to(dtype) for c in spec.classes}
+    # A comparison, not F.one_hot: its bounds assertion cannot be vmapped (the compiled step, algos.imitation).
+    out = {}
+    for c in spec.classes:
+        a = actions[..., spec.class_slices[c.name]].unsqueeze(-1)
+        out[c.name] = (a == torch.arange(c.n_actions, device=a.device)).to(dtype)
+    return out
 
 
 class Discriminator(nn.Module):
@@ -76,6 +84,28 @@ def discriminator_loss(logits_expert: Tensor, logits_policy: Tensor) -> Tensor:
     policy = F.binary_cross_entropy_with_logits(logits_policy, torch.zeros_like(logits_policy))
     # With equal agent counts per row the mean over (B, N) equals mean_i of the per-agent means.
     return expert + policy
+
+
+class DiscriminatorLoss(nn.Module):
+    """``(policy obs, policy actions, expert obs, expert actions) -> (L_D, stats)``: one step's loss as a module,
+    so a functional step (``algos.step.PopulationStep``) can differentiate and compile it."""
+
+    def __init__(self, disc: Discriminator) -> None:
+        super().__init__()
+        self.disc = disc
+
+    def forward(
+        self,
+        policy_obs: dict[str, Tensor],
+        policy_actions: Tensor,
+        expert_obs: dict[str, Tensor],
+        expert_actions: Tensor,
+    ) -> tuple[Tensor, dict[str, Tensor]]:
+        """L_D of a policy batch and an expert batch (obs {class: [B, N_c, O_c]}, actions long [B, N]) and its stats."""
+        logits_policy = self.disc(policy_obs, policy_actions)
+        logits_expert = self.disc(expert_obs, expert_actions)
+        loss = discriminator_loss(logits_expert, logits_policy)
+        return loss, _stats(loss, logits_expert.detach(), logits_policy.detach())
 
 
 def steps_per_rollout(rollout_steps: int, batch: int = 128) -> int:
@@ -115,12 +145,18 @@ class DiscriminatorTrainer:
         return _stats(loss, logits_expert, logits_policy)
 
     def train(
-        self, policy_sampler: Sampler, expert_sampler: Sampler | None, n_steps: int, batch: int = 128
+        self,
+        policy_sampler: Sampler,
+        expert_sampler: Sampler | None,
+        n_steps: int,
+        batch: int = 128,
+        step: StepFn | None = None,
     ) -> dict[str, float]:
         """``n_steps`` steps of ``batch`` policy + ``batch`` expert transitions; mean stats, keys ``disc_*``.
 
         Call it with ``n_steps = steps_per_rollout(rollout_steps, batch)`` once per iteration. For
-        the control method it only reports the mean policy logit of one batch (no update).
+        the control method it only reports the mean policy logit of one batch (no update). ``step``
+        replaces ``self.step`` (a compiled step computing the same update).
         """
         if self.optimizer is None:
             with torch.no_grad():
@@ -129,8 +165,9 @@ class DiscriminatorTrainer:
         if expert_sampler is None:
             raise TeamGailError("training a discriminator needs demonstrations (an expert sampler).")
         totals: dict[str, Tensor] = {}
+        take = self.step if step is None else step
         for _ in range(n_steps):
-            stats = self.step(policy_sampler(batch), expert_sampler(batch))
+            stats = take(policy_sampler(batch), expert_sampler(batch))
             for k, v in stats.items():
                 totals[k] = totals[k] + v if k in totals else v
         out = {k: float(v) / max(n_steps, 1) for k, v in totals.items()}
@@ -138,9 +175,9 @@ class DiscriminatorTrainer:
         return out
 
 
-@torch.no_grad()
 def _stats(loss: Tensor, logits_expert: Tensor, logits_policy: Tensor) -> dict[str, Tensor]:
     """Loss, accuracies (expert classified expert: ℓ > 0; policy classified policy: ℓ < 0) and mean logits."""
+    logits_expert, logits_policy = logits_expert.detach(), logits_policy.detach()
     return {
         "disc_loss": loss.detach(),
         "disc_acc_expert": (logits_expert > 0).float().mean(),

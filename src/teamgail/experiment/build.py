@@ -95,7 +95,7 @@ def build_run(cfg: TrainConfig, demos: Demonstrations | None = None) -> tuple[Le
 
 
 def _learner_and_reverse(cfg: TrainConfig) -> tuple[Learner, nn.Module | None]:
-    check_device(cfg.device)
+    device = check_device(cfg.device)
     torch.set_num_threads(cfg.torch_threads)
     env = build_env(cfg, cfg.num_envs, cfg.seed)
     gen = torch.Generator().manual_seed(cfg.seed)
@@ -104,7 +104,9 @@ def _learner_and_reverse(cfg: TrainConfig) -> tuple[Learner, nn.Module | None]:
     reverse = build_reverse(cfg, env.spec)
     # The reverse model joins the one Adam (DESIGN "Losses"); the reference never optimised it without BC.
     extra = () if reverse is None else (reverse,)
-    learner = make_learner(env, policy, critic, cfg.ppo, cfg.seed, extra_modules=extra, compile=cfg.compile)
+    learner = make_learner(
+        env, policy, critic, cfg.ppo, cfg.seed, extra_modules=extra, compile=cfg.compile, device=device
+    )
     return learner, reverse
 
 
@@ -152,6 +154,8 @@ def build_imitation(
         # The thesis' reading (§4.4): one discriminator step with each PPO minibatch.
         disc_steps=cfg.ppo.epochs * minibatches_per_epoch(cfg.ppo) if im.disc_schedule == "minibatch" else None,
         rec_reduction=im.reconstruction_reduction,
+        compile=cfg.compile,
+        device=learner.device,
     )
 
 

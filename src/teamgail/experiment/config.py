@@ -19,7 +19,7 @@ from teamgail.envs.registry import check_env_id, is_user_env
 from teamgail.errors import TeamGailError
 from teamgail.experiment.config_json import from_dict as from_dict
 from teamgail.experiment.config_json import to_dict as to_dict
-from teamgail.experiment.device import check_device
+from teamgail.experiment.device import DEVICES, Device
 from teamgail.experiment.methods import method_spec, methods_with_channel
 from teamgail.nn.channel import ChannelConfig, check_channel_use
 
@@ -153,8 +153,10 @@ class TrainConfig:
     envs (on a fixed horizon every episode has the same length)."""
     checkpoint_every: int = 10
     """Write a checkpoint every K iterations (and after the last)."""
-    device: Literal["cpu", "cuda"] = "cpu"
-    """Torch device: cpu only for now (cuda is refused at once: rollouts and PPO keep their tensors on the CPU)."""
+    device: Device = "cpu"
+    """Where the PPO and discriminator steps run: cpu, cuda (refused without an accelerator), or auto (cuda when
+    torch sees one). The simulators, rollouts and evaluations stay on the CPU. Like compile, how a run executes,
+    not what it computes: a run may resume on another device (to float rounding, not bit for bit)."""
     torch_threads: int = 1
     """torch intra-op threads (1 is fastest for these small models and lets runs share cores)."""
     compile: bool = False
@@ -274,7 +276,8 @@ def validate(cfg: TrainConfig) -> None:
     for name in ("adam_eps", "value_coef", "entropy_coef"):
         if getattr(cfg.ppo, name) < 0:
             raise TeamGailError(f"ppo.{name} must be ≥ 0, got {getattr(cfg.ppo, name)}.")
-    check_device(cfg.device)  # at resolve(): before a run directory is written
+    if cfg.device not in DEVICES:  # whether it is present is checked when a run starts (check_device)
+        raise TeamGailError(f"device must be one of {', '.join(DEVICES)}, got {cfg.device!r}.")
     if not 0 <= cfg.seed < 2**32:  # numpy refuses negative seeds, torch those of 2**64 and more
         raise TeamGailError(f"seed must be an integer in [0, 2**32), got {cfg.seed}.")
     spec = method_spec(cfg.method)

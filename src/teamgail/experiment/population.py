@@ -28,6 +28,7 @@ from teamgail.atomic import write_text
 from teamgail.errors import TeamGailError
 from teamgail.experiment.checkpoint import load_checkpoint, restored_best
 from teamgail.experiment.config import TrainConfig, load_config, resolve, to_dict
+from teamgail.experiment.device import Device, check_device
 from teamgail.experiment.health import NumericalError
 from teamgail.experiment.lock import run_lock
 from teamgail.experiment.preflight import check_fresh_run, saved_config_only
@@ -137,7 +138,7 @@ def train_population(
             make_run_dir(d)
             locks.enter_context(run_lock(d))
             write_text(d / "config.json", json.dumps(to_dict(cfg), indent=2) + "\n")
-            write_provenance(d, cfg.device, cfg.compile)
+            write_provenance(d, check_device(cfg.device), cfg.compile)
         built = [setup_run(cfg, d) for cfg, d in zip(cfgs, dirs)]
         recorders = [RunRecorder(cfg, d, lrn, im, None) for cfg, d, (lrn, im) in zip(cfgs, dirs, built)]
         return _loop(recorders, progress)
@@ -162,7 +163,11 @@ def is_population(path: Path) -> bool:
 
 
 def resume_population(
-    out: Path, progress: bool = False, compile: bool | None = None, iterations: int | None = None
+    out: Path,
+    progress: bool = False,
+    compile: bool | None = None,
+    iterations: int | None = None,
+    device: Device | None = None,
 ) -> list[dict[str, Any]]:
     """Continue a killed (or finished) population from its members' checkpoints; their summaries.
 
@@ -190,7 +195,13 @@ def resume_population(
             locks.enter_context(run_lock(d))
             remove_stale_temporaries(d)  # as a single run's resume does: a file not written again keeps none
             cfg = resolve(load_config(d / "config.json"))
-            cfgs.append(dataclasses.replace(cfg, compile=cfg.compile if compile is None else compile))
+            cfgs.append(
+                dataclasses.replace(
+                    cfg,
+                    compile=cfg.compile if compile is None else compile,
+                    device=cfg.device if device is None else device,
+                )
+            )
             states.append(load_checkpoint(d / "checkpoint.pt") if (d / "checkpoint.pt").exists() else None)
         done = max(int(s["iteration"]) if s is not None else 0 for s in states)
         if iterations is not None and iterations < done:
@@ -227,7 +238,8 @@ def from_command_line(
     if config is not None or out is not None:
         raise TeamGailError("--resume continues the population in its own directory as saved; drop --config and --out.")
     saved_config_only(cfg, "--resume", ("iterations",))
-    return resume_population(resume, progress, True if cfg.compile else None, cfg.iterations)
+    device = cfg.device if cfg.device != "cpu" else None  # the default keeps the saved one
+    return resume_population(resume, progress, True if cfg.compile else None, cfg.iterations, device)
 
 
 def _loop(recorders: list[RunRecorder], progress: bool) -> list[dict[str, Any]]:

@@ -53,11 +53,13 @@ def saved_config_only(cfg: TrainConfig, flag: str, allowed: tuple[str, ...] = ()
             out.update(flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
         return out
 
-    given, default = flat(to_dict(dataclasses.replace(cfg, compile=False))), flat(to_dict(TrainConfig()))
+    # compile and device say how the saved run executes, so they apply beside it.
+    given = flat(to_dict(dataclasses.replace(cfg, compile=False, device=TrainConfig.device)))
+    default = flat(to_dict(TrainConfig()))
     changed = [k for k, v in given.items() if v != default[k] and k not in allowed]
     if changed:
         option = "--" + changed[0].replace("_", "-")
         also = "".join(f", --{a}" for a in allowed)
         raise TeamGailError(
-            f"{flag} runs the saved config, so {option} would be ignored; drop it (--compile{also} apply)."
+            f"{flag} runs the saved config, so {option} would be ignored; drop it (--compile, --device{also} apply)."
         )

@@ -38,6 +38,7 @@ from teamgail.errors import TeamGailError
 from teamgail.experiment.build import build_run, demo_spec
 from teamgail.experiment.checkpoint import load_checkpoint, restore_run, restored_best
 from teamgail.experiment.config import TrainConfig, load_config, resolve, to_dict
+from teamgail.experiment.device import Device, check_device
 from teamgail.experiment.lock import run_lock
 from teamgail.experiment.preflight import check_fresh_run
 from teamgail.experiment.provenance import write_provenance
@@ -88,7 +89,7 @@ def train(
             raise TeamGailError(f"run directory {run_dir} already holds a run; resume it with --resume or pick --out.")
         try:
             write_text(run_dir / "config.json", json.dumps(to_dict(cfg), indent=2) + "\n")
-            write_provenance(run_dir, cfg.device, cfg.compile)
+            write_provenance(run_dir, check_device(cfg.device), cfg.compile)
         except OSError as err:
             raise _write_error(run_dir, err) from None
         learner, imitation = setup_run(cfg, run_dir)
@@ -96,11 +97,15 @@ def train(
 
 
 def resume(
-    run_dir: Path, progress: bool = False, compile: bool | None = None, iterations: int | None = None
+    run_dir: Path,
+    progress: bool = False,
+    compile: bool | None = None,
+    iterations: int | None = None,
+    device: Device | None = None,
 ) -> dict[str, Any]:
     """Continue a killed (or finished) run from its last checkpoint (or from scratch if it died before the first).
 
-    ``compile`` overrides the saved config's (how the run executes, not what it computes). ``iterations``
+    ``compile`` and ``device`` override the saved config's (how the run executes, not what it computes). ``iterations``
     raises the run's budget (saved in its config.json); it may not fall below the iterations already run.
     """
     run_dir = Path(run_dir)
@@ -117,6 +122,8 @@ def resume(
         cfg = resolve(saved)
         if compile is not None:
             cfg = dataclasses.replace(cfg, compile=compile)
+        if device is not None:
+            cfg = dataclasses.replace(cfg, device=device)
         checkpoint = run_dir / "checkpoint.pt"
         state = load_checkpoint(checkpoint) if checkpoint.exists() else None
         done = int(state["iteration"]) if state is not None else 0
@@ -255,7 +262,14 @@ def _loop(
     return recorder.summarize()
 
 
-def run_config(path: Path, run_dir: Path | None = None, progress: bool = False, compile: bool = False) -> dict:
-    """Re-run a saved config.json as a fresh run (``compile`` switches torch.compile on: how it runs, not what)."""
+def run_config(
+    path: Path, run_dir: Path | None = None, progress: bool = False, compile: bool = False, device: Device = "cpu"
+) -> dict:
+    """Re-run a saved config.json as a fresh run (``compile`` switches torch.compile on and a ``device`` other than
+    cpu moves its steps: how it runs, not what)."""
     cfg = load_config(path)
-    return train(dataclasses.replace(cfg, compile=True) if compile else cfg, run_dir=run_dir, progress=progress)
+    if compile:
+        cfg = dataclasses.replace(cfg, compile=True)
+    if device != "cpu":
+        cfg = dataclasses.replace(cfg, device=device)
+    return train(cfg, run_dir=run_dir, progress=progress)

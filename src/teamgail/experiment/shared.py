@@ -51,7 +51,7 @@ def data_dir(run_dir: Path) -> Path:
 def same_config(want: TrainConfig, saved: Path) -> bool:
     """Whether the run config saved at ``saved`` (a config.json) is ``want``, up to how it executes.
 
-    ``compile`` and ``torch_threads`` change how fast a run goes, not what it computes, so a spec
+    ``compile``, ``torch_threads`` and ``device`` change how fast a run goes, not what it computes, so a spec
     may switch them for runs already started; demonstration paths compare as absolute paths.
     """
     from teamgail.experiment.config import load_config, resolve, to_dict  # lazy: plots read data_dir without torch
@@ -62,7 +62,7 @@ def same_config(want: TrainConfig, saved: Path) -> bool:
 
         want = dataclasses.replace(want, demos=absolute_demos(want.demos))
     have = resolve(load_config(saved))
-    have = dataclasses.replace(have, compile=want.compile, torch_threads=want.torch_threads)
+    have = dataclasses.replace(have, compile=want.compile, torch_threads=want.torch_threads, device=want.device)
     return to_dict(have) == to_dict(want)
 
 
