@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 # CPU build of torch by default; a GPU user can run e.g. `make TORCH_SPEC="torch==2.13.0 --index-url ..." run`.
 TORCH_SPEC ?= torch==2.13.0
 STAMP := $(VENV)/.installed
-LINTED := src tests bench experiments examples
+LINTED := src tests bench studies examples
 
 .PHONY: run test lint format bench results mutation clean
 

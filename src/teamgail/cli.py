@@ -315,10 +315,10 @@ def sweep(
     compile: bool = False,
     population_size: int = 1,
 ) -> None:
-    """Run every trial of experiment specs (experiments/*.toml): finished runs skipped, interrupted ones resumed.
+    """Run every trial of experiment specs (studies/*.toml): finished runs skipped, interrupted ones resumed.
 
     Args:
-        specs: TOML experiment specs (schema in teamgail.experiment.spec, e.g. experiments/fig2.toml), in one pool.
+        specs: TOML experiment specs (schema in teamgail.experiment.spec, e.g. studies/fig2.toml), in one pool.
         backend: local (a process pool on this machine) or ray (Ray Tune; a cluster via --address or RAY_ADDRESS).
         workers: Trials at once (local default: one per core; ray default: as the cluster's CPUs allow).
         address: Ray cluster address (ray backend only; default RAY_ADDRESS, else a local Ray instance).

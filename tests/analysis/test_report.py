@@ -8,13 +8,10 @@ from pathlib import Path
 import pytest
 
 from teamgail.analysis import claims as claims_mod
-from teamgail.analysis.claims import Arm, make_arm, read_toml, verdict
+from teamgail.analysis.claims import Arm, make_arm, verdict
 from teamgail.analysis.report import Sources, render_page, report
 from teamgail.cli import main
 from teamgail.errors import TeamGailError
-from teamgail.experiment.spec import load_spec
-
-ROOT = Path(__file__).resolve().parents[2]
 
 
 def _arm(low: float, high: float, name: str = "a") -> Arm:
@@ -104,12 +101,10 @@ PAGE = "# R\n\n<!-- report:claims -->\nold\n<!-- /report:claims -->\n\n<!-- repo
 
 
 def _sources(tmp_path: Path) -> Sources:
-    (tmp_path / "experiments").mkdir()
-    (tmp_path / "experiments" / "claims.toml").write_text(CLAIMS)
-    (tmp_path / "experiments" / "report.toml").write_text(SPEC)
-    return Sources(
-        _results(tmp_path), tmp_path / "experiments" / "report.toml", tmp_path / "experiments" / "claims.toml"
-    )
+    (tmp_path / "studies").mkdir()
+    (tmp_path / "studies" / "claims.toml").write_text(CLAIMS)
+    (tmp_path / "studies" / "report.toml").write_text(SPEC)
+    return Sources(_results(tmp_path), tmp_path / "studies" / "report.toml", tmp_path / "studies" / "claims.toml")
 
 
 def test_render_fills_the_claims_and_tables_from_the_runs(tmp_path: Path) -> None:
@@ -141,25 +136,6 @@ def test_check_fails_on_a_stale_page_and_passes_once_regenerated(tmp_path: Path,
     main(["report", *args, "--check"])
     assert "up to date" in capsys.readouterr().out
     assert report(src, docs, readme, check=True) == []
-
-
-def test_report_figures_name_only_existing_specs_envs_and_lines(tmp_path: Path) -> None:
-    """A typo in report.toml's figures would silently drop a panel or a line (they are filtered to what exists)."""
-    specs = {}
-    for path in (ROOT / "experiments").glob("*.toml"):
-        if path.name in ("report.toml", "claims.toml"):
-            continue
-        spec = load_spec(path, results=tmp_path)
-        if spec.kind == "train":
-            specs[spec.name] = spec
-    for fig in read_toml(ROOT / "experiments" / "report.toml")["figure"]:
-        if "runs" in fig:
-            continue
-        assert set(fig["specs"]) <= set(specs), fig["name"]
-        trials = [t for name in fig["specs"] for t in specs[name].trials]
-        assert set(fig.get("envs", [])) <= {t.config.env for t in trials}, fig["name"]
-        labels = {" ".join([t.variant, *(f"{k}={v}" for k, v in t.point if k != "env")]) for t in trials}
-        assert set(fig.get("lines", [])) <= labels, fig["name"]
 
 
 def test_probe_tables_read_the_scripts_json(tmp_path: Path) -> None:

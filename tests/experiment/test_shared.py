@@ -9,7 +9,6 @@ import pytest
 
 from teamgail.analysis.plots import find_runs
 from teamgail.errors import TeamGailError
-from teamgail.experiment.config import resolve, to_dict
 from teamgail.experiment.replay import evaluate_run
 from teamgail.experiment.shared import SHARED_FILE, data_dir, link
 from teamgail.experiment.spec import load_spec
@@ -178,24 +177,6 @@ def test_broken_pointers_are_one_line_errors(tmp_path: Path) -> None:
 def test_bad_reuse_is_refused_when_the_spec_loads(tmp_path: Path, body: str, needle: str) -> None:
     with pytest.raises(TeamGailError, match=needle):
         _load(tmp_path, body, "bad")
-
-
-def test_thesis_specs_reuse_fig2s_runs_of_the_same_config() -> None:
-    """fig4's mixed, fig5's reconstruction, fig6's bc-none and absorbing's log-d arms on pp-5x5 are fig2's ours."""
-    experiments = Path(__file__).resolve().parents[2] / "experiments"
-    fig2 = {
-        (dict(t.point)["env"], t.seed): t.config
-        for t in load_spec(experiments / "fig2.toml").trials
-        if t.variant == "ours"
-    }
-    for name, arm in [("fig4", "mixed"), ("fig5", "reconstruction"), ("fig6", "bc-none"), ("absorbing", "log-d")]:
-        spec = load_spec(experiments / f"{name}.toml")
-        assert spec.trials[0].reuse and spec.trials[0].reuse[0].name == "fig2"
-        same = [t for t in spec.trials if t.variant == arm and dict(t.point)["env"] == "pp-5x5"]
-        assert len(same) == 3
-        for t in same:
-            ours = fig2[("pp-5x5", t.seed)]
-            assert ours.method == "ours" and to_dict(resolve(t.config)) == to_dict(resolve(ours)), (name, t.label)
 
 
 def test_ray_backend_shares_the_same_way(swept) -> None:

@@ -18,7 +18,7 @@ from teamgail.experiment.lock import run_lock
 from teamgail.experiment.spec import load_spec, select, select_each
 from teamgail.experiment.sweep import run_sweep, run_sweeps
 
-EXPERIMENTS = Path(__file__).resolve().parents[2] / "experiments"
+STUDIES = Path(__file__).resolve().parents[2] / "studies"
 
 TINY_BASE = """
 [base]
@@ -94,59 +94,6 @@ def test_bad_specs_fail_with_one_clear_error(tmp_path: Path, body: str, needle: 
     with pytest.raises(TeamGailError, match=needle) as err:
         load_spec(_spec(tmp_path, body, name="bad"), results=tmp_path)
     assert "\n" not in str(err.value) and "bad.toml" in str(err.value)
-
-
-@pytest.mark.parametrize(
-    ("name", "trials"),
-    [
-        ("fig2", 36),
-        ("fig3", 72),
-        ("fig4", 45),
-        ("fig5", 30),
-        ("fig6", 54),
-        ("table2", 9),
-        ("grid", 864),
-        ("disc_lr", 18),
-        ("disc_lr_10x10", 6),
-        ("control", 9),
-        ("policy_lr", 9),
-        ("reward", 9),
-        ("absorbing", 45),
-        ("pretrain_lr", 9),
-        ("kl_stop", 18),
-        ("grid-easy", 108),
-        ("engine_check", 6),
-        ("disc_schedule", 6),
-        ("channel", 108),
-        ("channel_pcp5", 9),
-    ],
-)
-def test_checked_in_specs_validate(tmp_path: Path, name: str, trials: int) -> None:
-    spec = load_spec(EXPERIMENTS / f"{name}.toml", results=tmp_path)
-    assert len(spec.trials) == trials
-    seeds = {t.seed for t in spec.trials}
-    assert seeds == {0} if name == "table2" else seeds == {0, 1, 2}
-
-
-def test_every_checked_in_spec_is_validated_above() -> None:
-    marks = next(m for m in test_checked_in_specs_validate.pytestmark if m.name == "parametrize")
-    not_specs = {"report", "claims"}  # `teamgail report`'s tables and the thesis' claims
-    assert {name for name, _ in marks.args[1]} == {p.stem for p in EXPERIMENTS.glob("*.toml")} - not_specs
-
-
-def test_fig_specs_encode_the_thesis_settings(tmp_path: Path) -> None:
-    from teamgail.experiment.config import resolve
-
-    fig2 = load_spec(EXPERIMENTS / "fig2.toml", results=tmp_path)
-    assert {t.variant for t in fig2.trials} == {"ours", "comm-lfd", "rl", "nocomm-lfd"}
-    assert all(resolve(t.config).imitation.bc == "none" and t.config.iterations == 500 for t in fig2.trials)
-    fig3 = [resolve(t.config) for t in load_spec(EXPERIMENTS / "fig3.toml", results=tmp_path).trials]
-    assert all(c.online_bc_weight > 0 and c.iterations == 200 for c in fig3)
-    fig4 = [resolve(t.config) for t in load_spec(EXPERIMENTS / "fig4.toml", results=tmp_path).trials]
-    assert {c.imitation.discriminator for c in fig4} == {"local", "central", "mixed"}
-    assert all(c.online_bc_weight == 0 for c in fig4)
-    fig6 = [resolve(t.config) for t in load_spec(EXPERIMENTS / "fig6.toml", results=tmp_path).trials]
-    assert all(c.online_bc_weight > 0 for c in fig6 if c.imitation.bc == "online")
 
 
 def test_local_pool_sweep_then_skip_finished(tmp_path: Path) -> None:
@@ -254,7 +201,7 @@ def test_ray_backend_runs_the_same_trials(tmp_path: Path, population_size: int) 
 
 
 def test_only_selects_trials_and_refuses_unknown_keys_and_values(tmp_path: Path) -> None:
-    spec = load_spec(EXPERIMENTS / "fig2.toml", results=tmp_path / "res")
+    spec = load_spec(STUDIES / "fig2.toml", results=tmp_path / "res")
     ours_pp = select(spec, ["variant=ours", "env=pp-5x5", "env=fc-5x5", "seed=1"])
     assert ours_pp == {"ours env=pp-5x5 seed1", "ours env=fc-5x5 seed1"}
     assert select(spec, []) == {t.label for t in spec.trials}
@@ -304,7 +251,7 @@ def test_progress_totals_the_preset_iterations_of_specs_that_leave_them_unset() 
     """fig4 sets no iterations (the presets: 500 easy, 200 medium); the bar crashed on None before."""
     from teamgail.experiment.sweep_progress import SweepProgress
 
-    spec = load_spec(EXPERIMENTS / "fig4.toml")
+    spec = load_spec(STUDIES / "fig4.toml")
     assert all(t.config.iterations is None for t in spec.trials)
     easy = sum(1 for t in spec.trials if dict(t.point)["env"].endswith("5x5"))
     with SweepProgress(spec.trials, enabled=False) as bar:

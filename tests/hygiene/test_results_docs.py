@@ -9,7 +9,7 @@ from teamgail.analysis.claims import read_toml, select
 from teamgail.analysis.report import Sources, stale_pages
 
 ROOT = Path(__file__).resolve().parents[2]
-SOURCES = Sources(ROOT / "results", ROOT / "experiments" / "report.toml", ROOT / "experiments" / "claims.toml")
+SOURCES = Sources(ROOT / "results", ROOT / "studies" / "report.toml", ROOT / "studies" / "claims.toml")
 
 # Pages other engineers are rewriting; they join this check once they are done.
 LOGBOOK = re.compile(r"\b(sessions?|issues?) #?\d+|\bissue-\d|\bsessions \d+[–-]\d+", re.IGNORECASE)
@@ -31,8 +31,8 @@ def test_every_claim_arm_selects_runs() -> None:
 
 def _texts() -> list[Path]:
     docs = list((ROOT / "docs").glob("*.md"))
-    code = [p for d in ("src", "tests", "experiments", "bench", "examples") for p in (ROOT / d).rglob("*.py")]
-    specs = list((ROOT / "experiments").glob("*.toml"))
+    code = [p for d in ("src", "tests", "studies", "bench", "examples") for p in (ROOT / d).rglob("*.py")]
+    specs = list((ROOT / "studies").glob("*.toml"))
     return [ROOT / "README.md", ROOT / "Makefile", *docs, *code, *specs]
 
 

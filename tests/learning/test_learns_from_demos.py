@@ -4,7 +4,7 @@ With absorbing states the imitation reward has no sign bias, so ending episodes 
 by itself (the termination bias that lets an untrained discriminator "learn" the pursuit tasks): the
 untrained-discriminator control stays at random play, and whatever `ours` gains comes from the
 demonstrations. The budget and margin were set from ten seeds of both arms as populations
-(`experiments/learning_check.py --out DIR`, which prints the spread this test relies on).
+(`studies/learning_check.py --out DIR`, which prints the spread this test relies on).
 """
 
 from __future__ import annotations

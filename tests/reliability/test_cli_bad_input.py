@@ -91,7 +91,7 @@ def tripwire(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(expert_eval, "evaluate_expert", expert_reached)
 
 
-FIG2 = str(Path(__file__).resolve().parents[2] / "experiments" / "fig2.toml")
+FIG2 = str(Path(__file__).resolve().parents[2] / "studies" / "fig2.toml")
 TRAIN = ["train", "--env", "pp-5x5", "--iterations", "1", "--num-envs", "16", "--ppo.rollout-steps", "256"]
 TRAIN += ["--no-progress", "--out", "{w}/newrun"]
 

@@ -5,7 +5,7 @@ reference; this test process then repeats the run, so determinism is checked acr
 processes), and two children forked from this process (no 2-3 s interpreter start) that run the
 CLI in process: a `train` SIGKILLed at a random moment after its k-th iteration and a `demos`
 SIGKILLed while it writes its file (held open mid-write, so the kill lands there however fast the
-machine writes). experiments/crash_soak.py repeats the kills 20 times each, on
+machine writes). studies/crash_soak.py repeats the kills 20 times each, on
 fresh interpreters, at random moments of the whole process lifetime.
 """
 

@@ -4,12 +4,12 @@ An *arm* is a selection of finished runs, e.g. ``fig2/ours/env=pp-5x5/seed*``, a
 each run's committed files (steps per episode, lower is better):
 
 - ``final``: the final policy on 1,000 fresh episodes (``final-eval-1000.json``, written by
-  experiments/final_evals.py) where cached, else the run's last logged evaluation (100 episodes);
+  studies/final_evals.py) where cached, else the run's last logged evaluation (100 episodes);
 - ``first_eval``: the first logged evaluation (where a run starts: pretraining's claim in §5.5);
 - ``eval_mean``: the mean of all logged evaluations (the area under the curve: sample efficiency, §5.4);
 - ``eval_at_N``: the evaluation logged at iteration N (runs of different budgets compared at one budget).
 
-A *claim* (experiments/claims.toml) names two or more arms and what the thesis expects of them:
+A *claim* (studies/claims.toml) names two or more arms and what the thesis expects of them:
 ``lower`` (the first arm ends below every other) or ``similar`` (no arm apart from the others). Its
 verdict compares the arms' 95 % percentile-bootstrap intervals of the mean over seeds (stats.py):
 ``lower`` is *held* when the first arm's interval lies below every other's, *not held* when some

@@ -91,7 +91,7 @@ def report(
     """Regenerate the README's results table, docs/results.md's tables and claims, and every figure from results/.
 
     Args:
-        results: The results root; the tables and claims are RESULTS/../experiments/{report,claims}.toml.
+        results: The results root; the tables and claims are RESULTS/../studies/{report,claims}.toml.
         out: The docs directory: OUT/results.md and OUT/../README.md are filled, figures go to OUT/figures/.
         figures: Draw the figures too (the pages alone take seconds).
         check: Write nothing; fail when a page differs from what the results give.

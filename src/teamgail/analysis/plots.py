@@ -142,7 +142,7 @@ def expert_levels(experts: Path | None = None) -> dict[str, float]:
     for row in read_expert_summaries(experts):
         measured.setdefault(row["env"], []).append(float(row["mean_steps"]))
     if not measured:
-        raise TeamGailError(f"{experts} holds no expert results; run `teamgail sweep experiments/table2.toml`.")
+        raise TeamGailError(f"{experts} holds no expert results; run `teamgail sweep studies/table2.toml`.")
     return {env: float(np.mean(v)) for env, v in measured.items()}
 
 

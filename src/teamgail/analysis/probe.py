@@ -7,7 +7,7 @@ speakers stand, and how many steps ago a speaker last saw the target. ``probe`` 
 regression from one step's messages to each fact on 70 % of the episodes and scores R² on the
 others (no episode in both), beside a control whose messages are shuffled across steps (the R²
 a probe gets from the fact's marginal alone, ≈ 0). ``teamgail probe RUN_DIR`` prints the table
-and writes a bar plot; experiments/channel_content.py fits non-linear decoders on the same records.
+and writes a bar plot; studies/channel_content.py fits non-linear decoders on the same records.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Tables from the probe scripts' committed JSON outputs (results/*.json): channel content, action use, BC-only teams.
 
-The scripts (experiments/channel_content.py, action_use.py, pretrain_probe.py) need checkpoints,
+The scripts (studies/channel_content.py, action_use.py, pretrain_probe.py) need checkpoints,
 which are not committed; their outputs are. These tables read those files only, one row per
 source run (or team) as the script recorded it.
 """
@@ -76,4 +76,4 @@ def pretrained_table(results: Path, table: dict[str, Any]) -> str:
 
 
 MAKERS = {"channel": channel_table, "action-use": action_table, "pretrained": pretrained_table}
-"""Table kinds of experiments/report.toml that read probe outputs."""
+"""Table kinds of studies/report.toml that read probe outputs."""

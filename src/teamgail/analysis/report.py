@@ -1,6 +1,6 @@
 """``teamgail report``: the README's results table, docs/results.md's tables and every figure, from results/.
 
-What is generated is declared in experiments/report.toml (tables, figures) and experiments/claims.toml
+What is generated is declared in studies/report.toml (tables, figures) and studies/claims.toml
 (the thesis' claims, claims.py). A page holds ``<!-- report:NAME -->`` ... ``<!-- /report:NAME -->``
 markers (pages.fill_marked); ``render_page`` fills each from the run directories, so no number in
 them is typed by hand, and ``check`` says which page differs from what it would write (the test
@@ -40,9 +40,9 @@ class Sources:
     results: Path
     """The results root (run directories under it)."""
     spec: Path
-    """experiments/report.toml."""
+    """studies/report.toml."""
     claims: Path
-    """experiments/claims.toml."""
+    """studies/claims.toml."""
 
 
 def _expert(env: str) -> float:
@@ -289,8 +289,8 @@ def report(src: Sources, docs: Path, readme: Path, figures: bool = True, check: 
 
 
 def command(results: Path, docs: Path, readme: Path, figures: bool, check: bool) -> None:
-    """``teamgail report``: read the specs beside ``results`` (../experiments/), then write or check the pages."""
-    spec = results.resolve().parent / "experiments"
+    """``teamgail report``: read the specs beside ``results`` (../studies/), then write or check the pages."""
+    spec = results.resolve().parent / "studies"
     src = Sources(results, spec / "report.toml", spec / "claims.toml")
     for path in report(src, docs, readme, figures=figures, check=check):
         print(f"wrote {path}")

@@ -110,7 +110,7 @@ class ImitationConfig:
     pretrain_lr: float | None = None
     """Adam lr of the bc pretrain epochs (default: ppo.lr, the thesis' one rate). At ppo.lr 1e-3 the first
     online iteration undoes a pretrained pcp-10x10 team; ppo.lr 1e-4 after pretraining at 1e-3 keeps it
-    (experiments/pretrain_probe.py, docs/results.md Fig. 6)."""
+    (studies/pretrain_probe.py, docs/results.md Fig. 6)."""
     demo_steps: int = 10_000
     """Transitions of expert demonstrations generated when no --demos file is given (10,000: the reference code's
     number; the thesis does not give the dataset's size)."""

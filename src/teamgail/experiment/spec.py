@@ -1,6 +1,6 @@
 """Experiment specs (TOML) expanded into validated trials with deterministic run directories.
 
-A spec (``experiments/fig2.toml``) is parsed with ``tomllib`` (never evaluated)::
+A spec (``studies/fig2.toml``) is parsed with ``tomllib`` (never evaluated)::
 
     name = "fig2"                 # results/<name>/... (default: the file's stem)
     kind = "train"                # or "expert": evaluate the expert heuristics (Table 2)

@@ -213,7 +213,7 @@ def sweep_command(
 ) -> str:
     """``teamgail sweep``: load the specs, list them (dry run) or run them in one pool; the text to print."""
     if not paths:
-        raise TeamGailError("give at least one experiment spec, e.g. teamgail sweep experiments/fig2.toml.")
+        raise TeamGailError("give at least one experiment spec, e.g. teamgail sweep studies/fig2.toml.")
     specs = [load_spec(p, results=results, iterations_override=iterations_override) for p in paths]
     if compile:
         specs = [with_compile(spec) for spec in specs]
