@@ -10,7 +10,6 @@ from pathlib import Path
 from teamgail.atomic import NAME_MAX
 from teamgail.errors import TeamGailError
 
-SEED_LIMIT = 2**32
 PATH_MAX = 4096
 """Bytes of a whole path on Linux (a file name's limit is ``atomic.NAME_MAX``)."""
 
@@ -20,12 +19,6 @@ def positive(**values: int) -> None:
     for name, value in values.items():
         if value < 1:
             raise TeamGailError(f"--{name.replace('_', '-')} must be a positive integer, got {value}.")
-
-
-def check_seed(seed: int) -> None:
-    """A seed every generator accepts."""
-    if not 0 <= seed < SEED_LIMIT:  # numpy refuses negative seeds, torch those of 2**64 and more
-        raise TeamGailError(f"--seed must be an integer in [0, 2**32), got {seed}.")
 
 
 def writable(out: Path, force: bool) -> None:

@@ -16,7 +16,6 @@ from typing import Annotated, Literal
 import tyro
 
 from teamgail.analysis.commands import plot, probe, report
-from teamgail.arguments import check_seed as _check_seed
 from teamgail.arguments import one_line_parse_errors, user_error_line
 from teamgail.arguments import positive as _positive
 from teamgail.arguments import run_dir_path as _run_dir
@@ -26,6 +25,7 @@ from teamgail.errors import TeamGailError
 from teamgail.experiment.config import TrainConfig
 from teamgail.nn.channel import PERFECT, ChannelConfig
 from teamgail.play.entry import play
+from teamgail.seeds import check_seed as _check_seed
 
 EnvId = Annotated[str, tyro.conf.Positional, tyro.conf.arg(metavar="ENV_ID")]
 

@@ -18,6 +18,7 @@ LAYERS = {
     "spaces": 0,
     "atomic": 0,
     "progress": 0,
+    "seeds": 0,
     "envs": 1,
     "nn": 1,
     "experts": 2,

@@ -25,6 +25,9 @@ from teamgail.nn.channel import ChannelDraws
 from teamgail.nn.critic import CentralCritic
 from teamgail.nn.policy import TeamPolicy, UnrollOut, entropy, log_probs
 
+EASY_SEGMENTS = 8
+"""B of the thesis' easy settings (Appendix A): the easy preset's, and B of a PPOConfig that sets none."""
+
 
 @dataclass(frozen=True)
 class PPOConfig:
@@ -35,7 +38,8 @@ class PPOConfig:
     segment_length: int = 8
     """L, whole-team steps per truncated-BPTT segment."""
     segments_per_minibatch: int | None = None
-    """B, segments per minibatch (8 easy, 32 medium/hard; None: the preset's, 8 outside a TrainConfig)."""
+    """B, segments per minibatch (8 easy, 32 medium/hard; None: the preset's, ``EASY_SEGMENTS`` outside a
+    TrainConfig)."""
     epochs: int = 3
     """Passes over the rollout per iteration."""
     clip: float = 0.2
@@ -67,8 +71,8 @@ class PPOConfig:
 
     @property
     def batch_segments(self) -> int:
-        """B as the update uses it (None is the easy preset's 8)."""
-        return self.segments_per_minibatch or 8
+        """B as the update uses it (None is the easy preset's ``EASY_SEGMENTS``)."""
+        return self.segments_per_minibatch or EASY_SEGMENTS
 
     def __post_init__(self) -> None:
         positive = ("rollout_steps", "segment_length", "segments_per_minibatch", "epochs", "lr", "max_grad_norm")

@@ -7,9 +7,10 @@ from typing import Annotated, Literal
 
 import tyro
 
-from teamgail.arguments import check_seed, positive, run_dir_path, writable
+from teamgail.arguments import positive, run_dir_path, writable
 from teamgail.errors import TeamGailError
 from teamgail.nn.channel import PERFECT, ChannelConfig, check_channel
+from teamgail.seeds import check_seed
 
 
 def probe(

@@ -73,14 +73,14 @@ def stream_generator(seed: int, stream: str) -> torch.Generator:
     return torch.Generator().manual_seed(int(state) >> 1)
 
 
-def build_reverse(cfg: TrainConfig, spec: TeamSpec) -> nn.Module | None:
-    """The reconstruction model when λ1 > 0 (imitation methods only), else None."""
+def build_reverse(cfg: TrainConfig, policy: TeamPolicy) -> nn.Module | None:
+    """The reconstruction model of ``policy``'s messages (size M as the policy decided it) when λ1 > 0
+    (imitation methods only), else None."""
     if method_spec(cfg.method).reward == "env" or not cfg.imitation.reconstruction:
         return None
-    assert cfg.model.hidden is not None and cfg.model.comm is not None, "resolve() the config first"
-    message_dim = cfg.model.message_dim or cfg.model.hidden
+    assert cfg.model.comm is not None, "resolve() the config first"
     hidden, gen = cfg.imitation.reverse_hidden, stream_generator(cfg.seed, "reverse")
-    return make_reverse(cfg.model.comm, spec, message_dim, hidden, gen)
+    return make_reverse(cfg.model.comm, policy.spec, policy.message_dim, hidden, gen)
 
 
 def build_run(cfg: TrainConfig, demos: Demonstrations | None = None) -> tuple[Learner, Imitation | None]:
@@ -100,8 +100,9 @@ def _learner_and_reverse(cfg: TrainConfig) -> tuple[Learner, nn.Module | None]:
     env = build_env(cfg, cfg.num_envs, cfg.seed)
     gen = torch.Generator().manual_seed(cfg.seed)
     policy = build_policy(cfg, env, gen)
-    critic = CentralCritic(env.spec, hidden=cfg.model.critic_hidden or cfg.model.hidden or 64, generator=gen)
-    reverse = build_reverse(cfg, env.spec)
+    assert cfg.model.critic_hidden is not None, "resolve() the config first"
+    critic = CentralCritic(env.spec, hidden=cfg.model.critic_hidden, generator=gen)
+    reverse = build_reverse(cfg, policy)
     # The reverse model joins the one Adam (DESIGN "Losses"); the reference never optimised it without BC.
     extra = () if reverse is None else (reverse,)
     learner = make_learner(env, policy, critic, cfg.ppo, cfg.seed, extra_modules=extra, compile=cfg.compile)

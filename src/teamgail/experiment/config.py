@@ -14,7 +14,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal, cast
 
-from teamgail.algos.ppo import PPOConfig
+from teamgail.algos.ppo import EASY_SEGMENTS, PPOConfig
+from teamgail.algos.rollout import rollout_length
 from teamgail.envs.registry import check_env_id, is_user_env
 from teamgail.errors import TeamGailError
 from teamgail.experiment.config_json import from_dict as from_dict
@@ -22,6 +23,7 @@ from teamgail.experiment.config_json import to_dict as to_dict
 from teamgail.experiment.device import check_device
 from teamgail.experiment.methods import method_spec, methods_with_channel
 from teamgail.nn.channel import ChannelConfig, check_channel_use
+from teamgail.seeds import check_seed
 
 Method = Literal["rl", "ours", "nocomm-lfd", "comm-lfd", "control"]
 CommMode = Literal["none", "concat", "attention"]
@@ -46,7 +48,7 @@ class PresetValues:
 
 # λ2 = 10^-0.5: the middle of the thesis' tuned range [10^-1.5, 10^0] on its 2-steps-per-decade grid.
 PRESETS: dict[str, PresetValues] = {
-    "easy": PresetValues(64, "concat", 8, 500, reconstruction=0.1, bc_weight=0.0, bc="none"),
+    "easy": PresetValues(64, "concat", EASY_SEGMENTS, 500, reconstruction=0.1, bc_weight=0.0, bc="none"),
     "medium": PresetValues(256, "attention", 32, 200, reconstruction=0.01, bc_weight=10**-0.5, bc="online"),
     "hard": PresetValues(256, "attention", 32, 200, reconstruction=0.01, bc_weight=10**-0.5, bc="online"),
 }
@@ -207,11 +209,12 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
     p, spec = PRESETS[cfg.difficulty], method_spec(cfg.method)
     if cfg.comm_channel is None:  # the baselines talk through the env's comm action (thesis §5.2, DESIGN)
         cfg = dataclasses.replace(cfg, comm_channel=spec.channels[0])
+    hidden = cfg.model.hidden or p.hidden
     model = dataclasses.replace(
         cfg.model,
-        hidden=cfg.model.hidden or p.hidden,
+        hidden=hidden,
         comm=cfg.model.comm or ("none" if spec.comm_network == "none" else p.comm),
-        critic_hidden=cfg.model.critic_hidden or cfg.model.hidden or p.hidden,
+        critic_hidden=cfg.model.critic_hidden or hidden,  # the one place the critic's default width is decided
     )
     b = cfg.ppo.segments_per_minibatch or p.segments_per_minibatch  # None: the preset's (an explicit 8 stays 8)
     ppo = dataclasses.replace(cfg.ppo, segments_per_minibatch=b)
@@ -275,8 +278,7 @@ def validate(cfg: TrainConfig) -> None:
         if getattr(cfg.ppo, name) < 0:
             raise TeamGailError(f"ppo.{name} must be ≥ 0, got {getattr(cfg.ppo, name)}.")
     check_device(cfg.device)  # at resolve(): before a run directory is written
-    if not 0 <= cfg.seed < 2**32:  # numpy refuses negative seeds, torch those of 2**64 and more
-        raise TeamGailError(f"seed must be an integer in [0, 2**32), got {cfg.seed}.")
+    check_seed(cfg.seed, "seed")
     spec = method_spec(cfg.method)
     if cfg.comm_channel is not None and cfg.comm_channel not in spec.channels:
         if cfg.comm_channel == "differentiable":  # the method has only the env's comm action
@@ -297,12 +299,7 @@ def validate(cfg: TrainConfig) -> None:
     if spec.reward != "env" or cfg.uses_demos:
         _validate_imitation(cfg)
     check_channel_use(cfg.channel, cfg.eval_channel, cfg.method, cfg.comm_channel, cfg.model.comm, is_user_env(cfg.env))
-    steps = cfg.ppo.rollout_steps // cfg.num_envs
-    if steps < cfg.ppo.segment_length or steps % cfg.ppo.segment_length:
-        raise TeamGailError(
-            f"rollout_steps // num_envs = {steps} must be a positive multiple of segment_length "
-            f"{cfg.ppo.segment_length}; change num_envs or ppo.rollout_steps."
-        )
+    rollout_length(cfg.ppo.rollout_steps, cfg.num_envs, cfg.ppo.segment_length)  # the check the trainer makes
 
 
 def _validate_imitation(cfg: TrainConfig) -> None:

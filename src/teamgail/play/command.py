@@ -15,6 +15,7 @@ from teamgail.play.server import bind, serve, url
 from teamgail.play.session import PlaySession, View
 from teamgail.play.store import EpisodeStore
 from teamgail.play.teammates import make_teammates
+from teamgail.seeds import check_seed
 from teamgail.spaces import TeamSpec
 
 
@@ -36,8 +37,7 @@ def build_session(
     if view not in ("team", "agent"):
         raise TeamGailError(f"--view must be team or agent, got {view!r}.")
     seed = secrets.randbelow(2**31) if seed is None else seed
-    if not 0 <= seed < 2**32:
-        raise TeamGailError(f"--seed must be an integer in [0, 2**32), got {seed}.")
+    check_seed(seed)
     env = make_env(env_id, 1, seed=seed)
     spec = env.spec
     played = played_agents(spec, agent)
