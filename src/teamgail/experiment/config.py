@@ -235,28 +235,24 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
 def _resolve_imitation(cfg: TrainConfig, p: PresetValues, segments: int) -> ImitationConfig:
     """Method defaults, then presets, for every None field of the imitation config (rl: only its BC fields)."""
     im, spec = cfg.imitation, method_spec(cfg.method)
+    with_demos = dataclasses.replace(  # the BC and demonstration fields, alike for every method that uses demos
+        im,
+        bc_weight=im.bc_weight if im.bc_weight is not None else p.bc_weight,
+        bc_segments=im.bc_segments or segments,
+        demo_seed=im.demo_seed if im.demo_seed is not None else cfg.seed,
+    )
     if spec.reward == "env":
         # rl has no discriminator; only an explicit BC mode (fig. 3 adds online BC to every method) is resolved.
-        if im.bc in (None, "none"):
-            return im
-        return dataclasses.replace(
-            im,
-            bc_weight=im.bc_weight if im.bc_weight is not None else p.bc_weight,
-            bc_segments=im.bc_segments or segments,
-            demo_seed=im.demo_seed if im.demo_seed is not None else cfg.seed,
-        )
+        return im if im.bc in (None, "none") else with_demos
     kind = im.discriminator or spec.discriminator
     return dataclasses.replace(
-        im,
+        with_demos,
         discriminator=kind,
         disc_lr=im.disc_lr if im.disc_lr is not None else (1e-3 if kind == "central" else 1e-5),
         reconstruction=im.reconstruction
         if im.reconstruction is not None
         else (p.reconstruction if spec.reconstruction else 0.0),
         bc=im.bc or (p.bc if spec.preset_bc else "none"),
-        bc_weight=im.bc_weight if im.bc_weight is not None else p.bc_weight,
-        bc_segments=im.bc_segments or segments,
-        demo_seed=im.demo_seed if im.demo_seed is not None else cfg.seed,
     )
 
 
