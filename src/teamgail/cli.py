@@ -16,7 +16,6 @@ from typing import Annotated, Literal
 import tyro
 
 from teamgail.analysis.commands import plot, probe, report
-from teamgail.arguments import check_seed as _check_seed
 from teamgail.arguments import one_line_parse_errors, user_error_line
 from teamgail.arguments import positive as _positive
 from teamgail.arguments import run_dir_path as _run_dir
@@ -26,6 +25,7 @@ from teamgail.errors import TeamGailError
 from teamgail.experiment.config import TrainConfig
 from teamgail.nn.channel import PERFECT, ChannelConfig
 from teamgail.play.entry import play
+from teamgail.seeds import check_seed as _check_seed
 
 EnvId = Annotated[str, tyro.conf.Positional, tyro.conf.arg(metavar="ENV_ID")]
 
@@ -315,10 +315,10 @@ def sweep(
     compile: bool = False,
     population_size: int = 1,
 ) -> None:
-    """Run every trial of experiment specs (experiments/*.toml): finished runs skipped, interrupted ones resumed.
+    """Run every trial of experiment specs (studies/*.toml): finished runs skipped, interrupted ones resumed.
 
     Args:
-        specs: TOML experiment specs (schema in teamgail.experiment.spec, e.g. experiments/fig2.toml), in one pool.
+        specs: TOML experiment specs (schema in teamgail.experiment.spec, e.g. studies/fig2.toml), in one pool.
         backend: local (a process pool on this machine) or ray (Ray Tune; a cluster via --address or RAY_ADDRESS).
         workers: Trials at once (local default: one per core; ray default: as the cluster's CPUs allow).
         address: Ray cluster address (ray backend only; default RAY_ADDRESS, else a local Ray instance).

@@ -127,7 +127,7 @@ class PopulationStep:
         self.members = [[p for _, p in m.named_parameters()] for m in modules]
         shapes = [p.shape for p in self.members[0]]
         # Parameters the optimiser does not hold get a gradient (it counts in the clip's norm, as with
-        # clip_grad_norm_ over all of them) but no update: a frozen part (experiments/pretrain_probe.py).
+        # clip_grad_norm_ over all of them) but no update: a frozen part (studies/pretrain_probe.py).
         self.trainable = [i for i, p in enumerate(self.members[0]) if id(p) in _held(optimizers[0])]
         for mod, params, opt in zip(modules, self.members, optimizers):
             if [n for n, _ in mod.named_parameters()] != self.names or [p.shape for p in params] != shapes:

@@ -7,9 +7,10 @@ from typing import Annotated, Literal
 
 import tyro
 
-from teamgail.arguments import check_seed, positive, run_dir_path, writable
+from teamgail.arguments import positive, run_dir_path, writable
 from teamgail.errors import TeamGailError
 from teamgail.nn.channel import PERFECT, ChannelConfig, check_channel
+from teamgail.seeds import check_seed
 
 
 def probe(
@@ -91,7 +92,7 @@ def report(
     """Regenerate the README's results table, docs/results.md's tables and claims, and every figure from results/.
 
     Args:
-        results: The results root; the tables and claims are RESULTS/../experiments/{report,claims}.toml.
+        results: The results root; the tables and claims are RESULTS/../studies/{report,claims}.toml.
         out: The docs directory: OUT/results.md and OUT/../README.md are filled, figures go to OUT/figures/.
         figures: Draw the figures too (the pages alone take seconds).
         check: Write nothing; fail when a page differs from what the results give.

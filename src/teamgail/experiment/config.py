@@ -14,7 +14,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal, cast
 
-from teamgail.algos.ppo import PPOConfig
+from teamgail.algos.ppo import EASY_SEGMENTS, PPOConfig
+from teamgail.algos.rollout import rollout_length
 from teamgail.envs.registry import check_env_id, is_user_env
 from teamgail.errors import TeamGailError
 from teamgail.experiment.config_json import from_dict as from_dict
@@ -22,6 +23,7 @@ from teamgail.experiment.config_json import to_dict as to_dict
 from teamgail.experiment.device import DEVICES, Device
 from teamgail.experiment.methods import method_spec, methods_with_channel
 from teamgail.nn.channel import ChannelConfig, check_channel_use
+from teamgail.seeds import check_seed
 
 Method = Literal["rl", "ours", "nocomm-lfd", "comm-lfd", "control"]
 CommMode = Literal["none", "concat", "attention"]
@@ -46,7 +48,7 @@ class PresetValues:
 
 # λ2 = 10^-0.5: the middle of the thesis' tuned range [10^-1.5, 10^0] on its 2-steps-per-decade grid.
 PRESETS: dict[str, PresetValues] = {
-    "easy": PresetValues(64, "concat", 8, 500, reconstruction=0.1, bc_weight=0.0, bc="none"),
+    "easy": PresetValues(64, "concat", EASY_SEGMENTS, 500, reconstruction=0.1, bc_weight=0.0, bc="none"),
     "medium": PresetValues(256, "attention", 32, 200, reconstruction=0.01, bc_weight=10**-0.5, bc="online"),
     "hard": PresetValues(256, "attention", 32, 200, reconstruction=0.01, bc_weight=10**-0.5, bc="online"),
 }
@@ -110,7 +112,7 @@ class ImitationConfig:
     pretrain_lr: float | None = None
     """Adam lr of the bc pretrain epochs (default: ppo.lr, the thesis' one rate). At ppo.lr 1e-3 the first
     online iteration undoes a pretrained pcp-10x10 team; ppo.lr 1e-4 after pretraining at 1e-3 keeps it
-    (experiments/pretrain_probe.py, docs/results.md Fig. 6)."""
+    (studies/pretrain_probe.py, docs/results.md Fig. 6)."""
     demo_steps: int = 10_000
     """Transitions of expert demonstrations generated when no --demos file is given (10,000: the reference code's
     number; the thesis does not give the dataset's size)."""
@@ -209,11 +211,12 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
     p, spec = PRESETS[cfg.difficulty], method_spec(cfg.method)
     if cfg.comm_channel is None:  # the baselines talk through the env's comm action (thesis §5.2, DESIGN)
         cfg = dataclasses.replace(cfg, comm_channel=spec.channels[0])
+    hidden = cfg.model.hidden or p.hidden
     model = dataclasses.replace(
         cfg.model,
-        hidden=cfg.model.hidden or p.hidden,
+        hidden=hidden,
         comm=cfg.model.comm or ("none" if spec.comm_network == "none" else p.comm),
-        critic_hidden=cfg.model.critic_hidden or cfg.model.hidden or p.hidden,
+        critic_hidden=cfg.model.critic_hidden or hidden,  # the one place the critic's default width is decided
     )
     b = cfg.ppo.segments_per_minibatch or p.segments_per_minibatch  # None: the preset's (an explicit 8 stays 8)
     ppo = dataclasses.replace(cfg.ppo, segments_per_minibatch=b)
@@ -234,28 +237,24 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
 def _resolve_imitation(cfg: TrainConfig, p: PresetValues, segments: int) -> ImitationConfig:
     """Method defaults, then presets, for every None field of the imitation config (rl: only its BC fields)."""
     im, spec = cfg.imitation, method_spec(cfg.method)
+    with_demos = dataclasses.replace(  # the BC and demonstration fields, alike for every method that uses demos
+        im,
+        bc_weight=im.bc_weight if im.bc_weight is not None else p.bc_weight,
+        bc_segments=im.bc_segments or segments,
+        demo_seed=im.demo_seed if im.demo_seed is not None else cfg.seed,
+    )
     if spec.reward == "env":
         # rl has no discriminator; only an explicit BC mode (fig. 3 adds online BC to every method) is resolved.
-        if im.bc in (None, "none"):
-            return im
-        return dataclasses.replace(
-            im,
-            bc_weight=im.bc_weight if im.bc_weight is not None else p.bc_weight,
-            bc_segments=im.bc_segments or segments,
-            demo_seed=im.demo_seed if im.demo_seed is not None else cfg.seed,
-        )
+        return im if im.bc in (None, "none") else with_demos
     kind = im.discriminator or spec.discriminator
     return dataclasses.replace(
-        im,
+        with_demos,
         discriminator=kind,
         disc_lr=im.disc_lr if im.disc_lr is not None else (1e-3 if kind == "central" else 1e-5),
         reconstruction=im.reconstruction
         if im.reconstruction is not None
         else (p.reconstruction if spec.reconstruction else 0.0),
         bc=im.bc or (p.bc if spec.preset_bc else "none"),
-        bc_weight=im.bc_weight if im.bc_weight is not None else p.bc_weight,
-        bc_segments=im.bc_segments or segments,
-        demo_seed=im.demo_seed if im.demo_seed is not None else cfg.seed,
     )
 
 
@@ -278,8 +277,7 @@ def validate(cfg: TrainConfig) -> None:
             raise TeamGailError(f"ppo.{name} must be ≥ 0, got {getattr(cfg.ppo, name)}.")
     if cfg.device not in DEVICES:  # whether it is present is checked when a run starts (check_device)
         raise TeamGailError(f"device must be one of {', '.join(DEVICES)}, got {cfg.device!r}.")
-    if not 0 <= cfg.seed < 2**32:  # numpy refuses negative seeds, torch those of 2**64 and more
-        raise TeamGailError(f"seed must be an integer in [0, 2**32), got {cfg.seed}.")
+    check_seed(cfg.seed, "seed")
     spec = method_spec(cfg.method)
     if cfg.comm_channel is not None and cfg.comm_channel not in spec.channels:
         if cfg.comm_channel == "differentiable":  # the method has only the env's comm action
@@ -300,12 +298,7 @@ def validate(cfg: TrainConfig) -> None:
     if spec.reward != "env" or cfg.uses_demos:
         _validate_imitation(cfg)
     check_channel_use(cfg.channel, cfg.eval_channel, cfg.method, cfg.comm_channel, cfg.model.comm, is_user_env(cfg.env))
-    steps = cfg.ppo.rollout_steps // cfg.num_envs
-    if steps < cfg.ppo.segment_length or steps % cfg.ppo.segment_length:
-        raise TeamGailError(
-            f"rollout_steps // num_envs = {steps} must be a positive multiple of segment_length "
-            f"{cfg.ppo.segment_length}; change num_envs or ppo.rollout_steps."
-        )
+    rollout_length(cfg.ppo.rollout_steps, cfg.num_envs, cfg.ppo.segment_length)  # the check the trainer makes
 
 
 def _validate_imitation(cfg: TrainConfig) -> None:
