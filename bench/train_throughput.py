@@ -9,7 +9,8 @@ Targets: easy ≤ 0.35 s, medium ≤ 1.5 s.
 reconstruction, 10,000 expert demo steps; medium adds online BC with λ2 = 10^-0.5 on the preset's B 32).
 
 ``--compile`` times the ``torch.compile``d losses (``TrainConfig.compile``); the compilation happens in
-the warm-up iteration, whose time is printed separately.
+the warm-up iteration, whose time is printed separately. ``--device cuda`` (or auto) runs the PPO and
+discriminator steps on the accelerator and adds its peak memory to the population table.
 
 ``--learn-seconds S`` instead runs the ``rl`` learning check for about S seconds: easy preset,
 concat (differentiable) channel, environment reward on pp-5x5, printing the mean steps per
@@ -31,10 +32,11 @@ import torch
 
 from teamgail.algos import Learner, PPOConfig, make_learner, train_iteration
 from teamgail.envs.registry import make_env
+from teamgail.experiment.device import Device, check_device
 from teamgail.nn import CentralCritic, TeamPolicy
 
 TARGETS = {"easy": 0.35, "medium": 1.5}
-PRESET_ENVS = {"easy": "pp-5x5", "medium": "pcp-10x10"}
+PRESET_ENVS = {"easy": "pp-5x5", "medium": "pcp-10x10", "hard": "pcp-20x20"}
 
 
 def _timed(learner: Learner, hooks: Mapping[str, Any], iterations: int) -> dict[str, float]:
@@ -48,7 +50,9 @@ def _timed(learner: Learner, hooks: Mapping[str, Any], iterations: int) -> dict[
     return out
 
 
-def measure(preset: str, num_envs: int, iterations: int, seed: int = 0, compile: bool = False) -> dict[str, float]:
+def measure(
+    preset: str, num_envs: int, iterations: int, seed: int = 0, compile: bool = False, device: str = "cpu"
+) -> dict[str, float]:
     """Median seconds per iteration (and its collect/update parts) over ``iterations`` timed iterations."""
     env = make_env(PRESET_ENVS[preset], num_envs, seed)
     hidden, comm, segs = (64, "concat", 8) if preset == "easy" else (256, "attention", 32)
@@ -56,18 +60,20 @@ def measure(preset: str, num_envs: int, iterations: int, seed: int = 0, compile:
     policy = TeamPolicy(env.spec, hidden, comm, generator=gen)
     critic = CentralCritic(env.spec, hidden, generator=gen)
     cfg = PPOConfig(rollout_steps=4096, segments_per_minibatch=segs)
-    learner = make_learner(env, policy, critic, cfg, seed, compile=compile)
+    learner = make_learner(env, policy, critic, cfg, seed, compile=compile, device=check_device(device))
     return _timed(learner, {}, iterations)
 
 
-def measure_ours(preset: str, num_envs: int, iterations: int, seed: int = 0, compile: bool = False) -> dict[str, float]:
+def measure_ours(
+    preset: str, num_envs: int, iterations: int, seed: int = 0, compile: bool = False, device: Device = "cpu"
+) -> dict[str, float]:
     """Like ``measure`` for method ``ours`` (discriminator steps, L_R, and on medium the online BC term)."""
     from teamgail.data.collect import collect_demonstrations
     from teamgail.experiment.build import build_run
     from teamgail.experiment.config import TrainConfig, resolve
 
     env_id = PRESET_ENVS[preset]
-    cfg = resolve(TrainConfig(env=env_id, method="ours", num_envs=num_envs, seed=seed, compile=compile))
+    cfg = resolve(TrainConfig(env=env_id, method="ours", num_envs=num_envs, seed=seed, compile=compile, device=device))
     demos = collect_demonstrations(env_id, cfg.imitation.demo_steps, seed)
     learner, imitation = build_run(cfg, demos)
     assert imitation is not None
@@ -75,7 +81,7 @@ def measure_ours(preset: str, num_envs: int, iterations: int, seed: int = 0, com
 
 
 def measure_population(
-    preset: str, size: int, num_envs: int, iterations: int, compile: bool = False
+    preset: str, size: int, num_envs: int, iterations: int, compile: bool = False, device: Device = "cpu"
 ) -> dict[str, float]:
     """Per-member median seconds per iteration of ``ours`` as a population of ``size`` (seeds 0..K-1); peak RSS."""
     import resource
@@ -89,11 +95,13 @@ def measure_population(
     demos = collect_demonstrations(env_id, resolve(TrainConfig(env=env_id, method="ours")).imitation.demo_steps, 0)
     members = []
     for seed in range(size):
-        cfg = resolve(TrainConfig(env=env_id, method="ours", num_envs=num_envs, seed=seed, compile=compile))
-        learner, imitation = build_run(cfg, demos)
+        cfg = TrainConfig(env=env_id, method="ours", num_envs=num_envs, seed=seed, compile=compile, device=device)
+        learner, imitation = build_run(resolve(cfg), demos)
         assert imitation is not None
         members.append(Member(learner, imitation.hooks()))
     population = Population(members, compile=compile)
+    if device != "cpu":
+        torch.cuda.reset_peak_memory_stats()
     t0 = time.perf_counter()
     population.iteration()
     warmup = time.perf_counter() - t0
@@ -103,7 +111,8 @@ def measure_population(
         population.iteration()
         times.append((time.perf_counter() - t) / size)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20  # KiB -> GiB
-    return {"per_member": statistics.median(times), "warmup": warmup, "peak_gib": peak}
+    gpu = torch.cuda.max_memory_allocated() / 2**30 if device != "cpu" else 0.0
+    return {"per_member": statistics.median(times), "warmup": warmup, "peak_gib": peak, "gpu_gib": gpu}
 
 
 def calibrate() -> tuple[float, float]:
@@ -147,7 +156,7 @@ def main() -> None:
     """Print a markdown table of seconds per iteration per preset, with targets."""
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--iterations", type=int, default=5, help="timed iterations per preset")
-    parser.add_argument("--presets", nargs="*", default=["easy", "medium"], choices=sorted(TARGETS))
+    parser.add_argument("--presets", nargs="*", default=["easy", "medium"], choices=sorted(PRESET_ENVS))
     parser.add_argument("--num-envs", type=int, default=64, help="batched copies E (T = 4096 // E)")
     parser.add_argument("--learn-seconds", type=float, default=0.0, help="run the rl learning check instead")
     parser.add_argument(
@@ -155,21 +164,27 @@ def main() -> None:
     )
     parser.add_argument("--compile", action="store_true", help="torch.compile the minibatch step")
     parser.add_argument(
+        "--device", choices=["cpu", "cuda", "auto"], default="cpu", help="where the PPO and discriminator steps run"
+    )
+    parser.add_argument(
         "--population", type=int, nargs="*", default=[], help="time ours as populations of these sizes K instead"
     )
     args = parser.parse_args()
     torch.set_num_threads(1)
+    device: Device = "cuda" if check_device(args.device) == "cuda" else "cpu"
+    if device != "cpu":
+        print(f"device: {torch.cuda.get_device_name()}\n")
     if args.population:
-        print("| preset | K | compile | s/iteration per member | warm-up s | peak RSS GiB |")
-        print("|---|---|---|---|---|---|")
+        print("| preset | K | compile | device | s/iteration per member | warm-up s | peak RSS GiB | peak GPU GiB |")
+        print("|---|---|---|---|---|---|---|---|")
         per = {}
         for k in args.population:
             for preset in args.presets:
-                r = measure_population(preset, k, args.num_envs, args.iterations, compile=args.compile)
+                r = measure_population(preset, k, args.num_envs, args.iterations, args.compile, device)
                 per[(preset, k)] = r["per_member"]
                 print(
-                    f"| {preset} | {k} | {'yes' if args.compile else 'no'} | {r['per_member']:.3f} "
-                    f"| {r['warmup']:.1f} | {r['peak_gib']:.2f} |",
+                    f"| {preset} | {k} | {'yes' if args.compile else 'no'} | {device} | {r['per_member']:.3f} "
+                    f"| {r['warmup']:.1f} | {r['peak_gib']:.2f} | {r['gpu_gib']:.2f} |",
                     flush=True,
                 )
         sizes = sorted(args.population)
@@ -183,14 +198,14 @@ def main() -> None:
         return
     op_us, gflops = calibrate()
     print(f"machine: {op_us:.1f} µs per tiny tensor op, {gflops:.0f} GFLOP/s single-thread GEMM\n")
-    print("| preset | env | E | compile | s/iteration | collect | update | warm-up | target |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("| preset | env | E | compile | device | s/iteration | collect | update | warm-up | target |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for preset in args.presets:
         fn = measure_ours if args.method == "ours" else measure
-        r = fn(preset, args.num_envs, args.iterations, compile=args.compile)
-        target = f"≤ {TARGETS[preset]}" if args.method == "rl" else "(rl targets only)"
+        r = fn(preset, args.num_envs, args.iterations, compile=args.compile, device=device)
+        target = f"≤ {TARGETS[preset]}" if args.method == "rl" and preset in TARGETS else "(rl targets only)"
         print(
-            f"| {preset} | {PRESET_ENVS[preset]} | {args.num_envs} | {'yes' if args.compile else 'no'} "
+            f"| {preset} | {PRESET_ENVS[preset]} | {args.num_envs} | {'yes' if args.compile else 'no'} | {device} "
             f"| {r['time_iteration']:.3f} | {r['time_collect']:.3f} | {r['time_update']:.3f} | {r['warmup']:.1f} "
             f"| {target} |"
         )

@@ -134,3 +134,22 @@ def test_saturated_inputs_give_finite_updates(compiled: bool) -> None:
     step.end()
     assert torch.isfinite(stats["grad_norm"]).all()
     assert all(torch.isfinite(p).all() for p in model.parameters())
+
+
+def test_steps_with_one_share_key_run_one_program_and_others_their_own(compiled: bool) -> None:
+    def build(share: object) -> PopulationStep:
+        model = _Regression()
+        opt = torch.optim.Adam(model.parameters(), lr=1e-2)
+        return PopulationStep([model], [opt], 1.0, compile=compiled, share=share)
+
+    a, b, c = (build(("regression", compiled, k)) for k in (1, 1, 2))
+    assert a._update is b._update  # compiled once for both (torch.compile would recompile per closure)
+    assert c._update is not a._update and build(None)._update is not build(None)._update
+    # The shared program steps each member on its own parameters: b moves, a stays where it was.
+    before = [p.detach().clone() for p in a.modules[0].parameters()]
+    x, y = _data(0)
+    b.begin()
+    b(*stack_members([(x, y)]))
+    b.end()
+    assert all(torch.equal(p, q) for p, q in zip(a.modules[0].parameters(), before))
+    assert not all(torch.equal(p, q) for p, q in zip(b.modules[0].parameters(), before))

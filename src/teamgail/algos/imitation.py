@@ -94,8 +94,11 @@ class DiscriminatorProgram:
 
     def __init__(self, trainer: DiscriminatorTrainer, compile: bool, device: str) -> None:
         assert trainer.optimizer is not None, "an untrained discriminator takes no steps"
+        # The members of a population have one discriminator each: those of one structure share one program.
+        disc = trainer.disc
+        share = ("discriminator", type(disc).__name__, repr(disc), repr(disc.spec), _buffers(disc), device)
         self.program = PopulationStep(
-            [DiscriminatorLoss(trainer.disc)], [trainer.optimizer], math.inf, compile=compile, device=device
+            [DiscriminatorLoss(disc)], [trainer.optimizer], math.inf, compile=compile, device=device, share=share
         )
 
     def __enter__(self) -> DiscriminatorProgram:
@@ -111,6 +114,11 @@ class DiscriminatorProgram:
         """One Adam step on L_D for a policy and an expert batch; the same stats as ``DiscriminatorTrainer.step``."""
         stats = self.program(*stack_members([(*policy_batch, *expert_batch)]))
         return {k: v[0] for k, v in stats.items() if k != "grad_norm"}
+
+
+def _buffers(module: nn.Module) -> tuple[tuple[str, bytes], ...]:
+    """A module's buffers by name and value (index tables a forward pass reads), for ``share`` keys."""
+    return tuple((name, b.detach().cpu().numpy().tobytes()) for name, b in module.named_buffers())
 
 
 class Imitation:

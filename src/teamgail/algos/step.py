@@ -18,7 +18,7 @@ each optimiser's ``param_groups`` stay the single source of its rate (per member
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Hashable, Sequence
 from typing import Any
 
 import torch
@@ -103,6 +103,19 @@ def clip_and_adam(
     return norm
 
 
+_PROGRAMS: dict[Hashable, Any] = {}
+"""The (compiled) update programs of steps built with a ``share`` key, by key and ``compile``."""
+
+
+def _program(key: Hashable | None, update: Any, compile: bool) -> Any:
+    """``update`` (compiled, if asked), or the program already built for ``key``."""
+    if key is None:
+        return maybe_compile(update, compile)
+    if (key, compile) not in _PROGRAMS:
+        _PROGRAMS[key, compile] = maybe_compile(update, compile)
+    return _PROGRAMS[key, compile]
+
+
 class PopulationStep:
     """``step(*batch, active=...) -> stats``: one in-place update of K member modules (a single run is K = 1).
 
@@ -122,6 +135,7 @@ class PopulationStep:
         max_grad_norm: float,
         compile: bool = False,
         device: str = "cpu",
+        share: Hashable | None = None,
     ) -> None:
         self.names = [n for n, _ in modules[0].named_parameters()]
         self.members = [[p for _, p in m.named_parameters()] for m in modules]
@@ -167,7 +181,11 @@ class PopulationStep:
         self.device = torch.device(device)
         # The functional program (stacked tensors) runs when compiled or off the CPU; else per-member autograd.
         self.functional = compile or self.device.type != "cpu"
-        self._update = maybe_compile(update, compile)
+        # Steps built with one ``share`` key run one program, compiled once rather than once per instance (torch.compile
+        # guards on the closure, so each new instance would recompile); the key vouches that their modules compute
+        # alike, so the first one's module serves as the template of all.
+        key = None if share is None else (share, tuple(self.names), tuple(shapes), tuple(trainable), str(hyper))
+        self._update = _program(key, update, compile)
         self._stacked: tuple[list[Tensor], list[list[Tensor]]] | None = None
         self._began = False
 
