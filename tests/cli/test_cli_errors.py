@@ -67,15 +67,22 @@ def test_resume_and_config_take_compile_and_refuse_options_they_would_ignore(
     from teamgail.cli import main
     from teamgail.experiment import run
 
-    calls: list[tuple[str, bool | None]] = []
-    monkeypatch.setattr(run, "resume", lambda d, progress, compile, iterations: calls.append(("resume", compile)) or {})
+    calls: list[tuple[str, bool | None, str | None]] = []
     monkeypatch.setattr(
-        run, "run_config", lambda p, run_dir, progress, compile: calls.append(("config", compile)) or {}
+        run,
+        "resume",
+        lambda d, progress, compile, iterations, device: calls.append(("resume", compile, device)) or {},
+    )
+    monkeypatch.setattr(
+        run,
+        "run_config",
+        lambda p, run_dir, progress, compile, device: calls.append(("config", compile, device)) or {},
     )
     main(["train", "--resume", str(tmp_path), "--compile"])
-    main(["train", "--resume", str(tmp_path)])  # None: the saved config's own switch
+    main(["train", "--resume", str(tmp_path)])  # None: the saved config's own switches
+    main(["train", "--resume", str(tmp_path), "--device", "auto"])  # how it runs: applies beside the saved config
     main(["train", "--config", str(tmp_path / "c.json"), "--compile", "--out", str(tmp_path / "o")])
-    assert calls == [("resume", True), ("resume", None), ("config", True)]
+    assert calls == [("resume", True, None), ("resume", None, None), ("resume", None, "auto"), ("config", True, "cpu")]
     for argv, option in (
         (["--resume", str(tmp_path), "--ppo.lr", "0.01"], "--ppo.lr"),
         (["--config", "c.json", "--imitation.disc-lr", "0.1"], "--imitation.disc-lr"),
@@ -87,7 +94,7 @@ def test_resume_and_config_take_compile_and_refuse_options_they_would_ignore(
             main(["train", *argv])
         err = capsys.readouterr().err
         assert err.startswith("teamgail: error:") and option in err and ("ignored" in err or "drop" in err), err
-    assert len(calls) == 3  # nothing ran
+    assert len(calls) == 4  # nothing ran
 
 
 def test_python_dash_m_teamgail_is_the_cli() -> None:
