@@ -314,6 +314,7 @@ def sweep(
     progress: bool = True,
     compile: bool = False,
     population_size: int = 1,
+    device: Literal["auto", "cpu", "cuda"] | None = None,
 ) -> None:
     """Run every trial of experiment specs (studies/*.toml): finished runs skipped, interrupted ones resumed.
 
@@ -331,11 +332,14 @@ def sweep(
         compile: torch.compile every trial's update step (faster from ~100 iterations; runs keep their identity).
         population_size: Train up to this many compatible new trials (same env, method and shapes; other seeds,
             rates or loss weights) as one population in one process and one batched model (1: each alone).
+        device: Where every trial's PPO and discriminator steps run (auto: the GPU when torch sees one; default: as
+            each spec says, cpu unless set). How runs execute, not what they compute: run identities are unchanged,
+            and with --backend ray each trial asks for one GPU.
     """
     from teamgail.experiment.sweep import sweep_command
 
     args = (specs, backend, workers, address, results, max_trials, iterations_override, dry_run, progress, only)
-    print(sweep_command(*args, compile=compile, population_size=population_size))
+    print(sweep_command(*args, compile=compile, population_size=population_size, device=device))
 
 
 COMMANDS: dict[str, Callable[..., None]] = {

@@ -283,15 +283,18 @@ def test_switching_compile_or_threads_keeps_a_finished_run(tmp_path: Path) -> No
     assert run_sweep(spec, workers=1, progress=False)["counts"] == {"skipped": 1}
 
 
-def test_sweep_compile_flag_switches_every_train_trial(tmp_path: Path) -> None:
-    from teamgail.experiment.sweep import with_compile
+def test_sweep_compile_and_device_flags_switch_every_train_trial(tmp_path: Path) -> None:
+    from teamgail.experiment.sweep import with_runtime
 
     body = "seeds = [0, 1]\n" + TINY_BASE + '[[variants]]\nname = "rl"\n'
     spec = load_spec(_spec(tmp_path, body), results=tmp_path / "res")
     assert not any(t.config.compile for t in spec.trials)
-    on = with_compile(spec)
-    assert all(t.config.compile for t in on.trials)
+    on = with_runtime(spec, compile=True, device=None)
+    assert all(t.config.compile and t.config.device == "cpu" for t in on.trials)
     assert [t.run_dir for t in on.trials] == [t.run_dir for t in spec.trials]  # same runs, executed differently
+    gpu = with_runtime(spec, compile=False, device="auto")
+    assert all(t.config.device == "auto" and not t.config.compile for t in gpu.trials)
+    assert [t.run_dir for t in gpu.trials] == [t.run_dir for t in spec.trials]
 
 
 # --- several specs in one sweep ------------------------------------------------------------------

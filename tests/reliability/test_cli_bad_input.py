@@ -220,6 +220,8 @@ def test_device_cuda_without_an_accelerator_is_refused_before_anything_is_writte
     before = snapshot(ws)
     argv = [a.format(w=ws) for a in TRAIN]
     assert_one_line_error(run_cli(*argv, "--device", "cuda"), "--device cuda needs an accelerator", "--device cpu")
+    sweep = ["sweep", FIG2, "--results", f"{ws}/res", "--device", "cuda"]
+    assert_one_line_error(run_cli(*sweep), "--device cuda needs an accelerator")
     assert snapshot(ws) == before
 
 

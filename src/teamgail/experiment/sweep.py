@@ -21,6 +21,7 @@ from typing import Any, Literal
 from teamgail.atomic import write_text
 from teamgail.errors import TeamGailError
 from teamgail.experiment.config import TrainConfig
+from teamgail.experiment.device import Device, check_device
 from teamgail.experiment.shared import data_dir
 from teamgail.experiment.spec import SweepSpec, Trial, load_spec, select_each
 from teamgail.experiment.sweep_progress import SweepProgress
@@ -186,12 +187,15 @@ def _dry_row(trial: Trial) -> str:
         return f"{'broken':11s} {trial.label}  ->  {trial.run_dir}: {err}"
 
 
-def with_compile(spec: SweepSpec) -> SweepSpec:
-    """The spec with ``compile`` on for every train trial (a runtime switch: run identities are unchanged)."""
+def with_runtime(spec: SweepSpec, compile: bool, device: Device | None) -> SweepSpec:
+    """The spec with ``compile`` on (if asked) and ``device`` (if given) for every train trial: how the runs execute,
+    so run identities are unchanged."""
+
+    def runtime(cfg: TrainConfig) -> TrainConfig:
+        return dataclasses.replace(cfg, compile=cfg.compile or compile, device=device or cfg.device)
+
     trials = tuple(
-        dataclasses.replace(t, config=dataclasses.replace(t.config, compile=True))
-        if isinstance(t.config, TrainConfig)
-        else t
+        dataclasses.replace(t, config=runtime(t.config)) if isinstance(t.config, TrainConfig) else t
         for t in spec.trials
     )
     return dataclasses.replace(spec, trials=trials)
@@ -210,13 +214,16 @@ def sweep_command(
     only: Sequence[str] = (),
     compile: bool = False,
     population_size: int = 1,
+    device: Device | None = None,
 ) -> str:
     """``teamgail sweep``: load the specs, list them (dry run) or run them in one pool; the text to print."""
     if not paths:
         raise TeamGailError("give at least one experiment spec, e.g. teamgail sweep studies/fig2.toml.")
     specs = [load_spec(p, results=results, iterations_override=iterations_override) for p in paths]
-    if compile:
-        specs = [with_compile(spec) for spec in specs]
+    if device is not None and not dry_run:
+        check_device(device)  # --device cuda without an accelerator: refused before any trial starts
+    if compile or device is not None:
+        specs = [with_runtime(spec, compile, device) for spec in specs]
     if dry_run:
         lines = []
         for spec, chosen in zip(specs, select_each(specs, tuple(only))):

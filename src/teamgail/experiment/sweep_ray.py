@@ -54,12 +54,15 @@ def run_ray(
     population_size: int = 1,
 ) -> None:
     """Run ``trials`` as a Tune grid over their ``pack`` groups (a population is one Tune trial asking for the
-    CPUs of one run); ``on_result`` gets each result row as it arrives."""
+    CPUs of one run, and one GPU when its steps run on one); ``on_result`` gets each result row as it arrives."""
     groups = pack(trials, population_size)
     ray, tune = _import_ray()
     from teamgail.experiment.sweep_progress import SweepProgress
 
     cpus = max(1, max(t.config.torch_threads if isinstance(t.config, TrainConfig) else 1 for t in trials))
+    # A trial (a population) on the accelerator asks for one GPU, so Ray places it on a machine that has one.
+    gpus = 1 if any(isinstance(t.config, TrainConfig) and t.config.device != "cpu" for t in trials) else 0
+    resources = {"cpu": cpus, "gpu": gpus} if gpus else {"cpu": cpus}
     cluster = address or os.environ.get("RAY_ADDRESS")
     started = not ray.is_initialized()
     if started:
@@ -87,7 +90,7 @@ def run_ray(
     try:
         with bar:
             tuner = tune.Tuner(
-                tune.with_resources(tune.with_parameters(_tune_trial, groups=groups), {"cpu": cpus}),
+                tune.with_resources(tune.with_parameters(_tune_trial, groups=groups), resources),
                 param_space={"index": tune.grid_search(list(range(len(groups))))},
                 tune_config=tune.TuneConfig(max_concurrent_trials=workers),
                 run_config=tune.RunConfig(

@@ -130,7 +130,7 @@ def _execute(trial: Trial, status: str) -> dict[str, Any]:
         return _run_expert(trial)
     assert isinstance(trial.config, TrainConfig)
     if status == "interrupted":  # a shared trial resumes the run it stands on, where that run lives
-        return run.resume(data_dir(trial.run_dir), compile=trial.config.compile)
+        return run.resume(data_dir(trial.run_dir), compile=trial.config.compile, device=trial.config.device)
     return run.train(trial.config, run_dir=trial.run_dir)
 
 
