@@ -1,7 +1,9 @@
 """A team's performance over a constrained channel: each trained run evaluated under every constraint's strengths.
 
 .venv/bin/python experiments/channel_eval.py measure results/channel-pcp5 [--episodes 200] [--out results/channel]
-.venv/bin/python experiments/channel_eval.py report results/channel [--page docs/channel.md]
+    [--only VARIANT ...] [--label NAME]
+.venv/bin/python experiments/channel_eval.py report results/channel [--page docs/channel.md] [--block pcp5]
+    [--name PREFIX]
 .venv/bin/python experiments/channel_eval.py probe RUN_DIR [RUN_DIR ...] [--page docs/channel.md]
 
 ``measure`` plays, for every finished run under the sweep's results directory (VARIANT/POINT/seedS
@@ -10,11 +12,15 @@ channel and on each setting of ``SETTINGS`` — Gaussian noise σ, drop-out p, b
 range R (cells) and a one-step delay — and appends the mean steps per episode to
 ``OUT/<spec>-<variant>.json`` (settings already measured are skipped, so it resumes). Runs whose
 training has not finished are measured at their latest checkpoint, and the iteration is recorded.
+``--label`` records the selected variant under another name (a sweep that trained the clean team
+under a name of its own, e.g. ``engine-check``'s ``fc-5x5-disc-lr-1e-3``, enters a table as ``clean``).
+One OUT folder holds one setting's table: ``results/channel`` pcp-5x5, ``results/channel-fc5`` fc-5x5.
 
 ``report`` draws one figure per constraint (mean steps per episode against its strength, a line
-per training variant, 95% percentile-bootstrap CIs over the seeds) into OUT, and writes the table
-— every variant × setting, and the fewest bits whose mean stays within 5 % of the perfect
-channel's — into the page's ``<!-- channel:pcp5 -->`` block. ``probe`` runs ``teamgail probe``'s
+per training variant, 95% percentile-bootstrap CIs over the seeds) into OUT as ``PREFIX-<constraint>.png``
+(PREFIX: ``--name``, default the first record's spec), and writes the table — every variant × setting,
+and the fewest bits whose mean stays within 5 % of the perfect channel's — into the page's
+``<!-- channel:BLOCK -->`` block (``--block``, default ``pcp5``). ``probe`` runs ``teamgail probe``'s
 linear probes (200 episodes, perfect channel) on each run and writes their tables, with the plots
 beside them in OUT, into the ``<!-- channel:probe -->`` block.
 """
@@ -64,18 +70,32 @@ def runs(results: Path) -> list[Path]:
     return sorted(p.parent for p in results.glob("*/*/seed*/checkpoint.pt"))
 
 
-def measure(results: Path, out: Path, episodes: int, only: list[str] | None = None) -> None:
-    """Evaluate every run (of the variants ``only``) under every setting, appending to OUT/<spec>-<variant>.json."""
+def measure(results: Path, out: Path, episodes: int, only: list[str] | None = None, label: str | None = None) -> None:
+    """Evaluate every run (of the variants ``only``) under every setting, appending to OUT/<spec>-<variant>.json
+    (``variant`` recorded as ``label`` when given)."""
     torch.set_num_threads(1)
+    # ``only`` names variants (``ours``) or one grid point of a variant (``ours/env=pcp-10x10``).
+    chosen = [run for run in runs(results) if not only or {run.parts[-3], "/".join(run.parts[-3:-1])} & set(only)]
+    if not chosen:
+        raise SystemExit(
+            f"no run with a checkpoint.pt under {results}/VARIANT/POINT/seedS" + (f" for {only}" if only else "")
+        )
+    if label is not None and len({run.parts[-3] for run in chosen}) > 1:
+        raise SystemExit(
+            f"--label names one variant, but the runs under {results} have several; select one with --only"
+        )
     out.mkdir(parents=True, exist_ok=True)
-    for run in runs(results):
-        variant, seed = run.parts[-3], run.name
-        if only and variant not in only:
-            continue
+    for run in chosen:
+        variant, seed = label or run.parts[-3], run.name
         path = out / f"{results.name}-{variant}.json"
-        fresh: dict[str, Any] = {"spec": results.name, "variant": variant, "rows": []}
+        env = json.loads((run / "config.json").read_text())["env"]
+        fresh: dict[str, Any] = {"spec": results.name, "variant": variant, "env": env, "runs": [], "rows": []}
         record: dict[str, Any] = json.loads(path.read_text()) if path.exists() else fresh
         rows: list[dict[str, Any]] = record["rows"]
+        # Where each seed came from, relative to the results' parent (the checkpoints are not committed).
+        source = str(run.relative_to(results.parent))
+        if source not in record.setdefault("runs", []):
+            record["runs"].append(source)
         state = torch.load(run / "checkpoint.pt", weights_only=True, map_location="cpu")
         iteration = int(state["iteration"])
         done = {(r["seed"], r["kind"], r["strength"], r["iteration"]) for r in rows}
@@ -111,8 +131,8 @@ def _values(rows: list[dict], kind: str, strength: float) -> np.ndarray:
     return np.array([r["mean_steps"] for r in rows if r["kind"] == kind and r["strength"] == strength])
 
 
-def report(out: Path, page: Path | None, n_boot: int = 10_000) -> None:
-    """Figures per constraint and the page's table from OUT/*.json."""
+def report(out: Path, page: Path | None, block: str = "pcp5", name: str | None = None, n_boot: int = 10_000) -> None:
+    """Figures per constraint (OUT/NAME-<constraint>.png) and the page's ``channel:BLOCK`` table from OUT/*.json."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -120,8 +140,11 @@ def report(out: Path, page: Path | None, n_boot: int = 10_000) -> None:
 
     records = [json.loads(p.read_text()) for p in sorted(out.glob("*.json"))]
     records = [r for r in records if r.get("rows")]
+    if not records:
+        raise SystemExit(f"no measured rows in {out}/*.json; run `measure` first")
     data = {r["variant"]: _latest(r["rows"]) for r in records}
-    spec = records[0]["spec"]
+    spec = name or records[0]["spec"]
+    where = records[0].get("env", spec)
     for kind, strengths in SETTINGS.items():
         fig, ax = plt.subplots(figsize=(4.6, 3.2))
         for variant, rows in data.items():
@@ -151,7 +174,7 @@ def report(out: Path, page: Path | None, n_boot: int = 10_000) -> None:
         ax.set_ylabel("steps per episode (lower is better)")
         if kind == "bits":
             ax.invert_xaxis()
-        ax.set_title(f"{spec}: trained variant (seeds), evaluated under {kind}", fontsize=8)
+        ax.set_title(f"{where}: trained variant (seeds), evaluated under {kind}", fontsize=8)
         ax.legend(fontsize=7)
         fig.tight_layout()
         path = out / f"{spec}-{kind}.png"
@@ -162,7 +185,7 @@ def report(out: Path, page: Path | None, n_boot: int = 10_000) -> None:
     body = table(data, n_boot)
     print(body)
     if page is not None:
-        write_text(page, fill_marked(page.read_text(), "channel:pcp5", body))
+        write_text(page, fill_marked(page.read_text(), f"channel:{block}", body))
         print(f"filled {page}")
 
 
@@ -232,10 +255,13 @@ def main() -> None:
     m.add_argument("results", type=Path, help="a sweep's results directory, e.g. results/channel-pcp5")
     m.add_argument("--episodes", type=int, default=200)
     m.add_argument("--out", type=Path, default=Path("results/channel"))
-    m.add_argument("--only", nargs="+", default=None, help="only these training variants")
+    m.add_argument("--only", nargs="+", default=None, help="only these training variants (VARIANT or VARIANT/POINT)")
+    m.add_argument("--label", default=None, help="record the (one) selected variant under this name, e.g. clean")
     r = sub.add_parser("report", help="figures and the table from the measured files")
     r.add_argument("out", type=Path, nargs="?", default=Path("results/channel"))
-    r.add_argument("--page", type=Path, default=None, help="fill this page's channel:pcp5 block")
+    r.add_argument("--page", type=Path, default=None, help="fill this page's channel:BLOCK block")
+    r.add_argument("--block", default="pcp5", help="the page's block: channel:BLOCK (default pcp5)")
+    r.add_argument("--name", default=None, help="the figures' prefix (default: the first record's spec)")
     q = sub.add_parser("probe", help="linear probes of what the runs' messages encode")
     q.add_argument("runs", type=Path, nargs="+")
     q.add_argument("--out", type=Path, default=Path("results/channel"))
@@ -246,9 +272,9 @@ def main() -> None:
     elif args.cmd == "measure":
         if args.episodes < 1:
             ap.error(f"--episodes must be positive, got {args.episodes}")
-        measure(args.results, args.out, args.episodes, args.only)
+        measure(args.results, args.out, args.episodes, args.only, args.label)
     else:
-        report(args.out, args.page)
+        report(args.out, args.page, args.block, args.name)
 
 
 if __name__ == "__main__":
