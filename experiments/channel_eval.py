@@ -14,7 +14,8 @@ range R (cells) and a one-step delay — and appends the mean steps per episode 
 training has not finished are measured at their latest checkpoint, and the iteration is recorded.
 ``--label`` records the selected variant under another name (a sweep that trained the clean team
 under a name of its own, e.g. ``engine-check``'s ``fc-5x5-disc-lr-1e-3``, enters a table as ``clean``).
-One OUT folder holds one setting's table: ``results/channel`` pcp-5x5, ``results/channel-fc5`` fc-5x5.
+One OUT folder holds one setting's table: ``results/channel`` pcp-5x5, ``results/channel-fc5-eval`` fc-5x5
+(a sweep's own results folder holds its runs).
 
 ``report`` draws one figure per constraint (mean steps per episode against its strength, a line
 per training variant, 95% percentile-bootstrap CIs over the seeds) into OUT as ``PREFIX-<constraint>.png``
