@@ -140,7 +140,8 @@ def report(out: Path, page: Path | None, block: str = "pcp5", name: str | None =
     import matplotlib.pyplot as plt
 
     records = [json.loads(p.read_text()) for p in sorted(out.glob("*.json"))]
-    records = [r for r in records if r.get("rows")]
+    # The clean-trained team first: the column every constrained-trained one is compared with.
+    records = sorted((r for r in records if r.get("rows")), key=lambda r: (r["variant"] != "clean", r["variant"]))
     if not records:
         raise SystemExit(f"no measured rows in {out}/*.json; run `measure` first")
     data = {r["variant"]: _latest(r["rows"]) for r in records}

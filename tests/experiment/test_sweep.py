@@ -119,6 +119,7 @@ def test_bad_specs_fail_with_one_clear_error(tmp_path: Path, body: str, needle: 
         ("disc_schedule", 6),
         ("channel", 108),
         ("channel_pcp5", 9),
+        ("channel_fc5", 3),
     ],
 )
 def test_checked_in_specs_validate(tmp_path: Path, name: str, trials: int) -> None:
