@@ -38,6 +38,7 @@ SEEDS = {"table2": {0}, "unbiased": {0, 1, 2, 3, 4}}
         ("disc_schedule", 6),
         ("channel", 108),
         ("channel_pcp5", 9),
+        ("channel_fc5", 3),
         ("unbiased", 20),
     ],
 )
