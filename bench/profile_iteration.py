@@ -27,10 +27,10 @@ PARTS = {
     "collect (rollout, eager)": ("collect_rollout", "teamgail"),
     "rewards from the discriminator": ("reward_fn", "teamgail"),
     "discriminator steps": ("fit_reward", "teamgail"),
-    "  of which their backward": ("backward", "_tensor"),
+    "  of which their backward (eager)": ("backward", "_tensor"),
+    "  of which their functional steps (compiled)": ("__call__", "algos/imitation"),
     "GAE with the current critic (per epoch)": ("compute_advantages", "teamgail"),
-    "  of which their compiled steps": ("__call__", "algos/imitation"),
-    "minibatches cut, dealt and stacked over members (per epoch)": ("epoch_minibatches", "teamgail"),
+    "minibatches dealt and stacked over members (per epoch)": ("epoch_minibatches", "teamgail"),
     "extra-loss batches stacked over members": ("stack_members", "teamgail"),
     "PPO and discriminator steps (loss, backward, clip, Adam)": ("__call__", "algos/step"),
 }
