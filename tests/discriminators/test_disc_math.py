@@ -130,3 +130,22 @@ def test_mixed_default_width_and_its_index_is_not_checkpointed() -> None:
     disc = MixedDiscriminator(hetero_spec())  # its own hidden default: DESIGN's MLP 64-64
     assert all(m.out_features == 64 for mlp in disc.mlps.values() for m in list(mlp)[:-1] if hasattr(m, "out_features"))
     assert not any("_idx_" in k for k in disc.state_dict())  # rebuilt from the spec, never loaded from a file
+
+
+def test_the_loss_module_of_the_compiled_step_is_softplus_bce_with_the_trainers_stats() -> None:
+    from teamgail.discriminators import DiscriminatorLoss
+    from teamgail.discriminators.base import _stats
+
+    spec = hetero_spec()
+    gen = torch.Generator().manual_seed(3)
+    disc = make_discriminator("mixed", spec, 16, torch.Generator().manual_seed(4))
+    policy = (random_obs(spec, (8,), gen), random_actions(spec, (8,), gen))
+    expert = (random_obs(spec, (8,), gen), random_actions(spec, (8,), gen))
+    loss, stats = DiscriminatorLoss(disc)(*policy, *expert)
+    l_e, l_p = disc(*expert), disc(*policy)
+    want = F.softplus(-l_e).mean() + F.softplus(l_p).mean()  # expert high: target 1 for the expert's side
+    torch.testing.assert_close(loss, want)
+    loss.backward()  # the loss carries the gradient into the discriminator
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in disc.parameters())
+    for key, value in _stats(want, l_e, l_p).items():
+        torch.testing.assert_close(stats[key], value, msg=key)

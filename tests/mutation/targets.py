@@ -44,7 +44,12 @@ TARGETS: tuple[Target, ...] = (
         exclude=("PopulationStep.__init__",),  # its argument checks, but not the step it builds:
         include=("PopulationStep.__init__.member_loss", "PopulationStep.__init__.update"),
     ),
-    Target("algos/imitation.py", ("algos/test_aux_math.py",), exclude=("<module>", "Imitation")),  # AuxTerms
+    # AuxTerms; the discriminator's functional program is execution plumbing (tests/algos/test_compile.py)
+    Target(
+        "algos/imitation.py",
+        ("algos/test_aux_math.py",),
+        exclude=("<module>", "Imitation", "DiscriminatorProgram", "_buffers"),
+    ),
     Target("discriminators/base.py", ("discriminators/test_disc_training.py", "discriminators/test_disc_math.py")),
     Target(
         "discriminators/mixed.py", ("discriminators/test_disc_architectures.py", "discriminators/test_disc_math.py")
