@@ -18,6 +18,7 @@ each optimiser's ``param_groups`` stay the single source of its rate (per member
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Hashable, Sequence
 from typing import Any
 
@@ -162,6 +163,8 @@ class PopulationStep:
         group = optimizers[0].param_groups[0]
         hyper = {"betas": group["betas"], "eps": group["eps"], "max_grad_norm": max_grad_norm}
         template, names, trainable = modules[0], self.names, self.trainable
+        if torch.device(device).type != "cpu":  # its buffers (index tables, masks) beside the stacked parameters
+            template = copy.deepcopy(template).to(device)
 
         def member_loss(flat: list[Tensor], batch: tuple[Any, ...]) -> tuple[Tensor, dict[str, Tensor]]:
             loss, stats = functional_call(template, dict(zip(names, flat)), batch, tie_weights=False)
