@@ -213,3 +213,19 @@ def test_when_every_member_stops_the_update_ends_with_their_stats(compiled: bool
     assert stats == {"ppo_updates": 0.0}
     assert all(torch.equal(p, q) for p, q in zip(before, _params(member)))
     assert torch.equal(gens[0].get_state(), _after_one_perm(1, 4))  # later epochs draw nothing
+
+
+def test_each_members_stats_average_only_the_steps_it_took() -> None:
+    from teamgail.algos.ppo import _mean_stats
+
+    on, off = torch.tensor([True, True]), torch.tensor([True, False])
+    steps = [
+        ({"policy_loss": torch.tensor([1.0, 2.0]), "_bc_h_last": torch.zeros(2)}, on),
+        ({"policy_loss": torch.tensor([3.0, 7.0]), "_bc_h_last": torch.zeros(2)}, off),  # member 1 had stopped
+    ]
+    first, second = _mean_stats(steps, 2)
+    assert first == {"policy_loss": 2.0, "ppo_updates": 2.0}
+    assert second == {"policy_loss": 2.0, "ppo_updates": 1.0}  # its placeholder 7.0 is left out
+    assert _mean_stats([], 2) == [{"ppo_updates": 0.0}, {"ppo_updates": 0.0}]
+    never = _mean_stats([({"policy_loss": torch.tensor([1.0, 5.0])}, off)], 2)[1]
+    assert never == {"ppo_updates": 0.0}

@@ -126,3 +126,38 @@ def test_a_killed_run_on_a_delayed_noisy_channel_resumes_exactly(tmp_path: Path)
     main(["train", "--resume", str(tmp_path / "crash"), "--iterations", "3", "--no-progress"])
     _same_run(tmp_path / "full", tmp_path / "crash")
     shutil.rmtree(tmp_path / "full")
+
+
+def test_an_epochs_minibatches_are_the_slices_of_its_shuffle_for_every_member_and_field() -> None:
+    from teamgail.algos.minibatches import epoch_minibatches
+    from teamgail.algos.step import member_slice
+
+    env = make_env("pcp-5x5", E, 0, max_steps=5)
+    gen = torch.Generator().manual_seed(1)
+    policy = TeamPolicy(env.spec, 16, "concat", generator=gen, channel=EVERYTHING)  # noise, masks and delay drawn
+    carry = start_carry(env, policy, 0)
+    bufs = []
+    for _ in range(2):  # two members' rollouts
+        buf, carry = collect_rollout(env, policy, carry, STEPS, gen, SEG)
+        bufs.append(buf)
+    segs = [rollout_segments(b) for b in bufs]
+    cuts = [(to_segments(b.rewards * (k + 1), SEG), to_segments(b.rewards - k, SEG)) for k, b in enumerate(bufs)]
+    n_seg = segs[0]["h0"].shape[0]
+    b = 5  # does not divide S: a last, shorter minibatch
+    assert n_seg % b
+    perms = [torch.randperm(n_seg, generator=gen) for _ in bufs]
+    dealt = epoch_minibatches(segs, cuts, perms, b)
+    assert len(dealt) == -(-n_seg // b)
+    for j, mbs in enumerate(dealt):
+        for k in range(2):
+            got = member_slice(mbs, k)
+            want = minibatch(segs[k], *cuts[k], perms[k][j * b : (j + 1) * b])
+            assert got.channel is not None and want.channel is not None
+            assert all(x is not None for x in want.channel)
+            for name, x, y in [*zip(want._fields, got, want)][:8]:
+                if isinstance(y, dict):
+                    assert all(torch.equal(x[c], y[c]) for c in y), name
+                else:
+                    assert torch.equal(x, y), name
+            for x, y in zip(got.channel, want.channel):
+                assert torch.equal(x, y)

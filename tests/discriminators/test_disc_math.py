@@ -149,3 +149,33 @@ def test_the_loss_module_of_the_compiled_step_is_softplus_bce_with_the_trainers_
     assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in disc.parameters())
     for key, value in _stats(want, l_e, l_p).items():
         torch.testing.assert_close(stats[key], value, msg=key)
+
+
+def test_train_takes_the_step_it_is_given_in_place_of_its_own() -> None:
+    spec = hetero_spec()
+    gen = torch.Generator().manual_seed(5)
+    disc = make_discriminator("mixed", spec, 16, torch.Generator().manual_seed(6))
+    before = [p.detach().clone() for p in disc.parameters()]
+    trainer = DiscriminatorTrainer(disc, 3e-2)
+    batches = [(random_obs(spec, (8,), gen), random_actions(spec, (8,), gen)) for _ in range(2)]
+    seen: list[tuple] = []
+
+    def step(policy_batch: tuple, expert_batch: tuple) -> dict[str, torch.Tensor]:
+        seen.append((policy_batch, expert_batch))
+        return {"disc_loss": torch.tensor(0.25)}
+
+    stats = trainer.train(_Pool(batches[:1]), _Pool(batches[1:]), 3, 8, step=step)
+    assert len(seen) == 3 and seen[0][0] is batches[0] and seen[0][1] is batches[1]
+    assert stats["disc_loss"] == 0.25 and stats["disc_steps"] == 3.0
+    assert all(torch.equal(p, q) for p, q in zip(disc.parameters(), before))  # its own step never ran
+
+
+def test_one_hot_actions_are_exact_per_class() -> None:
+    from teamgail.discriminators.base import one_hot_actions
+
+    spec = hetero_spec()
+    actions = random_actions(spec, (5,), torch.Generator().manual_seed(7))
+    out = one_hot_actions(spec, actions, torch.float32)
+    for c in spec.classes:
+        want = F.one_hot(actions[..., spec.class_slices[c.name]], c.n_actions).float()
+        assert torch.equal(out[c.name], want), c.name

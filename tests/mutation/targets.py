@@ -35,8 +35,18 @@ TARGETS: tuple[Target, ...] = (
     ),
     Target(
         "algos/ppo.py",
-        ("algos/test_ppo_math.py", "algos/test_ppo_update_math.py"),
+        (
+            "algos/test_ppo_math.py",
+            "algos/test_ppo_update_math.py",
+            "algos/test_fidelity_options.py",
+            "algos/test_target_kl.py",
+        ),
         exclude=("PPOConfig.__post_init__", "ExtraLoss"),  # argument checks and a Protocol: no maths
+    ),
+    # An epoch's minibatches: which segments each holds, and stacked over members (a population equals its runs).
+    Target(
+        "algos/minibatches.py",
+        ("algos/test_ppo_math.py", "algos/test_ppo_update_math.py", "algos/test_rollout_channel.py"),
     ),
     Target(
         "algos/step.py",
@@ -47,7 +57,7 @@ TARGETS: tuple[Target, ...] = (
     # AuxTerms; the discriminator's functional program is execution plumbing (tests/algos/test_compile.py)
     Target(
         "algos/imitation.py",
-        ("algos/test_aux_math.py",),
+        ("algos/test_aux_math.py", "algos/test_fidelity_options.py"),
         exclude=("<module>", "Imitation", "DiscriminatorProgram", "_buffers"),
     ),
     Target("discriminators/base.py", ("discriminators/test_disc_training.py", "discriminators/test_disc_math.py")),
