@@ -41,7 +41,7 @@ SEEDS = {"table2": {0}, "unbiased": {0, 1, 2, 3, 4}, "unbiased_5x5": {0, 1, 2, 3
         ("channel_fc5", 3),
         ("unbiased", 20),
         ("unbiased_5x5", 20),
-        ("quickstart_seeds", 5),
+        ("quickstart_seeds", 10),
     ],
 )
 def test_checked_in_specs_validate(tmp_path: Path, name: str, trials: int) -> None:
