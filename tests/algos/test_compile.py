@@ -60,3 +60,12 @@ def test_compile_without_a_cpp_compiler_is_one_sentence(monkeypatch: pytest.Monk
         compile_mod.maybe_compile(lambda x: x, enabled=True)
     f = compile_mod.maybe_compile(len, enabled=False)
     assert f is len  # off: the function itself, no compiler needed
+
+
+def test_the_cpu_program_gets_the_cpp_wrapper_and_an_accelerator_s_does_not(monkeypatch: pytest.MonkeyPatch) -> None:
+    seen: list[object] = []
+    monkeypatch.setattr(compile_mod, "check_compiler", lambda: None)
+    monkeypatch.setattr(compile_mod.torch, "compile", lambda fn, dynamic, options: seen.append((dynamic, options)))
+    compile_mod.maybe_compile(len, enabled=True)
+    compile_mod.maybe_compile(len, enabled=True, device="cuda:0")
+    assert seen == [(False, {"cpp_wrapper": True}), (False, None)]

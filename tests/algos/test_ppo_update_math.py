@@ -32,7 +32,7 @@ CFG = PPOConfig(
 def compiled(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> bool:
     if request.param == "autograd":
         return False
-    monkeypatch.setattr(step_mod, "maybe_compile", lambda fn, enabled: fn)
+    monkeypatch.setattr(step_mod, "maybe_compile", lambda fn, enabled, device="cpu": fn)
     return True
 
 

@@ -110,7 +110,7 @@ def test_population_members_equal_their_single_runs_under_a_constrained_channel(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """The vmapped program that --compile compiles, run uncompiled (the same traced function) to stay fast."""
-    monkeypatch.setattr(step_mod, "maybe_compile", lambda fn, enabled: fn)
+    monkeypatch.setattr(step_mod, "maybe_compile", lambda fn, enabled, device="cpu": fn)
     members = [dataclasses.replace(TINY, seed=s, compile=True) for s in (0, 1)]
     pop.train_population(members, tmp_path / "pop")
     monkeypatch.undo()

@@ -18,7 +18,7 @@ def compiled(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) ->
     ``torch.compile`` compiles (compile on), here run as traced Python without compiling, to keep the test fast."""
     if request.param == "autograd":
         return False
-    monkeypatch.setattr(step_mod, "maybe_compile", lambda fn, enabled: fn)
+    monkeypatch.setattr(step_mod, "maybe_compile", lambda fn, enabled, device="cpu": fn)
     return True
 
 
@@ -145,6 +145,16 @@ def test_steps_with_one_share_key_run_one_program_and_others_their_own(compiled:
     a, b, c = (build(("regression", compiled, k)) for k in (1, 1, 2))
     assert a._update is b._update  # compiled once for both (torch.compile would recompile per closure)
     assert c._update is not a._update and build(None)._update is not build(None)._update
+    model = _Regression()
+    meta = PopulationStep(
+        [model],
+        [torch.optim.Adam(model.parameters(), lr=1e-2)],
+        1.0,
+        compile=compiled,
+        device="meta",
+        share=("regression", compiled, 1),
+    )
+    assert meta._update is not a._update  # one program per device: its template's buffers live there
     # The shared program steps each member on its own parameters: b moves, a stays where it was.
     before = [p.detach().clone() for p in a.modules[0].parameters()]
     x, y = _data(0)

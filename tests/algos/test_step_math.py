@@ -90,7 +90,7 @@ class _TwoLayers(nn.Module):
 @pytest.mark.parametrize("compiled", [False, True])
 def test_a_frozen_part_counts_in_the_clip_but_is_never_updated(compiled: bool, monkeypatch: pytest.MonkeyPatch) -> None:
     if compiled:
-        monkeypatch.setattr(step_mod, "maybe_compile", lambda fn, enabled: fn)
+        monkeypatch.setattr(step_mod, "maybe_compile", lambda fn, enabled, device="cpu": fn)
     torch.manual_seed(2)
     models = [_TwoLayers() for _ in range(2)]
     refs = copy.deepcopy(models)
@@ -129,7 +129,7 @@ def test_a_frozen_part_counts_in_the_clip_but_is_never_updated(compiled: bool, m
 @pytest.mark.parametrize("compiled", [False, True])
 def test_identical_members_take_identical_steps(compiled: bool, monkeypatch: pytest.MonkeyPatch) -> None:
     if compiled:
-        monkeypatch.setattr(step_mod, "maybe_compile", lambda fn, enabled: fn)
+        monkeypatch.setattr(step_mod, "maybe_compile", lambda fn, enabled, device="cpu": fn)
     torch.manual_seed(4)
     first = _TwoLayers()
     models = [first, copy.deepcopy(first)]

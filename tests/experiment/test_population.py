@@ -62,7 +62,7 @@ def test_each_member_equals_its_single_run_for_seeds_and_a_per_member_rate(
     run uncompiled here (it is the same traced function) so the test stays fast; the single runs are eager."""
     population_tiny = TINY
     if program == "functional":
-        monkeypatch.setattr(step_mod, "maybe_compile", lambda fn, enabled: fn)
+        monkeypatch.setattr(step_mod, "maybe_compile", lambda fn, enabled, device="cpu": fn)
         population_tiny = dataclasses.replace(TINY, compile=True)
     members = [
         TINY,

@@ -32,9 +32,15 @@ def check_compiler() -> None:
         raise TeamGailError("compile needs a C++ compiler (g++ or clang++) on PATH; install one or run without it.")
 
 
-def maybe_compile(fn: F, enabled: bool) -> F:
-    """``fn`` itself, or ``torch.compile(fn)`` with static shapes (every minibatch has the same shape)."""
+def maybe_compile(fn: F, enabled: bool, device: str = "cpu") -> F:
+    """``fn`` itself, or ``torch.compile(fn)`` with static shapes (every minibatch has the same shape).
+
+    On the CPU the program gets inductor's C++ wrapper: its kernels and the code that calls them are
+    one C++ file, compiled once, instead of one compiler run per kernel (some 70 for the PPO step)
+    and a Python wrapper; a cold start compiles in about two thirds of the time (docs/performance.md).
+    """
     if not enabled:
         return fn
     check_compiler()
-    return torch.compile(fn, dynamic=False)  # type: ignore[return-value]
+    options = {"cpp_wrapper": True} if torch.device(device).type == "cpu" else None
+    return torch.compile(fn, dynamic=False, options=options)  # type: ignore[return-value]

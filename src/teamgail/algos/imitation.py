@@ -24,7 +24,7 @@ from torch import Tensor, nn
 from teamgail.algos.bc import bc_log_probs
 from teamgail.algos.minibatches import Minibatch
 from teamgail.algos.rollout import RolloutBuffer
-from teamgail.algos.step import PopulationStep, stack_members
+from teamgail.algos.step import PopulationStep, runs_functional, stack_members
 from teamgail.algos.trainer import Hooks
 from teamgail.data.samplers import DemoSegments, SegmentSampler, TransitionSampler, rollout_sampler
 from teamgail.discriminators import DiscriminatorLoss, DiscriminatorTrainer, imitation_reward, steps_per_rollout
@@ -182,7 +182,7 @@ class Imitation:
         rollout and the demos."""
         policy_side = rollout_sampler(buf, self.generator)
         steps = self.disc_steps or steps_per_rollout(buf.num_steps, self.disc_batch)
-        if not (self.compile or self.device != "cpu") or self.trainer.optimizer is None:
+        if not runs_functional(self.compile, self.device) or self.trainer.optimizer is None:
             stats = self.trainer.train(policy_side, self.expert, steps, self.disc_batch)
         else:
             if self._disc_program is None:

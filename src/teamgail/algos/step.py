@@ -104,17 +104,25 @@ def clip_and_adam(
     return norm
 
 
+def runs_functional(compile: bool, device: str | torch.device) -> bool:
+    """Whether a step runs as the functional program on stacked tensors: when compiled or off the CPU.
+
+    Otherwise each member steps eagerly with its own autograd and ``torch.optim.Adam`` (the same arithmetic).
+    """
+    return compile or torch.device(device).type != "cpu"
+
+
 _PROGRAMS: dict[Hashable, Any] = {}
-"""The (compiled) update programs of steps built with a ``share`` key, by key and ``compile``."""
+"""The (compiled) update programs of steps built with a ``share`` key, by key, ``compile`` and device."""
 
 
-def _program(key: Hashable | None, update: Any, compile: bool) -> Any:
-    """``update`` (compiled, if asked), or the program already built for ``key``."""
+def _program(key: Hashable | None, update: Any, compile: bool, device: str) -> Any:
+    """``update`` (compiled for ``device``, if asked), or the program already built for ``key`` there."""
     if key is None:
-        return maybe_compile(update, compile)
-    if (key, compile) not in _PROGRAMS:
-        _PROGRAMS[key, compile] = maybe_compile(update, compile)
-    return _PROGRAMS[key, compile]
+        return maybe_compile(update, compile, device)
+    if (key, compile, device) not in _PROGRAMS:
+        _PROGRAMS[key, compile, device] = maybe_compile(update, compile, device)
+    return _PROGRAMS[key, compile, device]
 
 
 class PopulationStep:
@@ -182,13 +190,12 @@ class PopulationStep:
 
         self.compile, self.modules, self.max_grad_norm = compile, list(modules), max_grad_norm
         self.device = torch.device(device)
-        # The functional program (stacked tensors) runs when compiled or off the CPU; else per-member autograd.
-        self.functional = compile or self.device.type != "cpu"
+        self.functional = runs_functional(compile, self.device)
         # Steps built with one ``share`` key run one program, compiled once rather than once per instance (torch.compile
         # guards on the closure, so each new instance would recompile); the key vouches that their modules compute
         # alike, so the first one's module serves as the template of all.
         key = None if share is None else (share, tuple(self.names), tuple(shapes), tuple(trainable), str(hyper))
-        self._update = _program(key, update, compile)
+        self._update = _program(key, update, compile, str(self.device))
         self._stacked: tuple[list[Tensor], list[list[Tensor]]] | None = None
         self._began = False
 
