@@ -6,10 +6,12 @@ import dataclasses
 
 import pytest
 import torch
+from torch import Tensor, nn
 
 from teamgail.algos import compile as compile_mod
 from teamgail.algos import train_iteration
 from teamgail.algos.ppo import PPOConfig
+from teamgail.algos.step import PopulationStep, stack_members
 from teamgail.data.collect import collect_demonstrations
 from teamgail.errors import TeamGailError
 from teamgail.experiment.build import build_run
@@ -62,10 +64,50 @@ def test_compile_without_a_cpp_compiler_is_one_sentence(monkeypatch: pytest.Monk
     assert f is len  # off: the function itself, no compiler needed
 
 
-def test_the_cpu_program_gets_the_cpp_wrapper_and_an_accelerator_s_does_not(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_the_cpu_program_gets_the_cpp_wrapper_where_python_headers_exist(monkeypatch: pytest.MonkeyPatch) -> None:
     seen: list[object] = []
     monkeypatch.setattr(compile_mod, "check_compiler", lambda: None)
     monkeypatch.setattr(compile_mod.torch, "compile", lambda fn, dynamic, options: seen.append((dynamic, options)))
     compile_mod.maybe_compile(len, enabled=True)
     compile_mod.maybe_compile(len, enabled=True, device="cuda:0")
-    assert seen == [(False, {"cpp_wrapper": True}), (False, None)]
+    monkeypatch.setattr(compile_mod.sysconfig, "get_paths", lambda: {"include": "/nonexistent"})
+    compile_mod.maybe_compile(len, enabled=True)  # no Python.h to build the C++ wrapper's extension with
+    assert seen == [(False, {"cpp_wrapper": True}), (False, None), (False, None)]
+
+
+class _Linear(nn.Module):
+    """(MSE loss, stats) of one linear layer: the smallest module a population step can compile."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.lin = nn.Linear(3, 2)
+
+    def forward(self, x: Tensor, y: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
+        loss = (self.lin(x) - y).pow(2).mean()
+        return loss, {"loss": loss.detach()}
+
+
+@pytest.mark.parametrize("headers", [True, False], ids=["cpp-wrapper", "python-wrapper"])
+def test_a_compiled_step_equals_the_eager_one_with_either_wrapper(
+    monkeypatch: pytest.MonkeyPatch, headers: bool
+) -> None:
+    if not compile_mod.has_compiler() or (headers and not compile_mod.has_python_headers()):
+        pytest.skip("needs a C++ compiler (and Python's headers for the C++ wrapper)")
+    if not headers:
+        monkeypatch.setattr(compile_mod, "has_python_headers", lambda: False)
+    torch._dynamo.reset()  # a fresh program for each wrapper
+    g = torch.Generator().manual_seed(0)
+    x, y = torch.randn(8, 3, generator=g), torch.randn(8, 2, generator=g)
+    models = [_Linear(), _Linear()]
+    models[1].load_state_dict(models[0].state_dict())
+    start = models[0].lin.weight.detach().clone()
+    opts = [torch.optim.Adam(m.parameters(), lr=0.1) for m in models]
+    steps = [PopulationStep([m], [o], 1.0, compile=c) for m, o, c in zip(models, opts, (True, False))]
+    for _ in range(3):
+        for step in steps:
+            step.begin()
+            step(*stack_members([(x, y)]))
+            step.end()
+    for p, q in zip(models[0].parameters(), models[1].parameters()):
+        torch.testing.assert_close(p, q, rtol=1e-4, atol=1e-5)
+    assert not torch.equal(models[0].lin.weight, start)  # it did step

@@ -9,7 +9,9 @@ so state dicts and checkpoints are identical with and without compilation.
 from __future__ import annotations
 
 import shutil
+import sysconfig
 from collections.abc import Callable
+from pathlib import Path
 from typing import TypeVar
 
 import torch
@@ -26,6 +28,11 @@ def has_compiler() -> bool:
     return any(shutil.which(c) for c in _COMPILERS)
 
 
+def has_python_headers() -> bool:
+    """Python's C headers are installed (``Python.h``; e.g. Debian's ``python3-dev``)."""
+    return (Path(sysconfig.get_paths()["include"]) / "Python.h").is_file()
+
+
 def check_compiler() -> None:
     """Raise a one-sentence TeamGailError when no C++ compiler is on PATH (inductor's CPU backend needs one)."""
     if not has_compiler():
@@ -37,10 +44,12 @@ def maybe_compile(fn: F, enabled: bool, device: str = "cpu") -> F:
 
     On the CPU the program gets inductor's C++ wrapper: its kernels and the code that calls them are
     one C++ file, compiled once, instead of one compiler run per kernel (some 70 for the PPO step)
-    and a Python wrapper; a cold start compiles in about two thirds of the time (docs/performance.md).
+    and a Python wrapper, so a cold start compiles faster (docs/performance.md). That file is a Python
+    extension, so it needs Python's C headers; without them the kernels keep the Python wrapper.
     """
     if not enabled:
         return fn
     check_compiler()
-    options = {"cpp_wrapper": True} if torch.device(device).type == "cpu" else None
+    cpp_wrapper = torch.device(device).type == "cpu" and has_python_headers()
+    options = {"cpp_wrapper": True} if cpp_wrapper else None
     return torch.compile(fn, dynamic=False, options=options)  # type: ignore[return-value]
