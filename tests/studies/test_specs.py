@@ -11,7 +11,7 @@ from teamgail.experiment.config import resolve, to_dict
 from teamgail.experiment.spec import load_spec
 
 STUDIES = Path(__file__).resolve().parents[2] / "studies"
-SEEDS = {"table2": {0}, "unbiased": {0, 1, 2, 3, 4}, "unbiased_5x5": {0, 1, 2, 3, 4}, "quickstart_seeds": {0, 1, 2, 3, 4}}
+SEEDS = {"table2": {0}, "unbiased": {0, 1, 2, 3, 4}, "unbiased_5x5": {0, 1, 2, 3, 4}, "quickstart_seeds": {0, 1, 2, 3, 4}, "termination_bias": {0, 1, 2, 3, 4}}
 """The specs whose seeds are not the thesis' three."""
 
 
@@ -42,6 +42,7 @@ SEEDS = {"table2": {0}, "unbiased": {0, 1, 2, 3, 4}, "unbiased_5x5": {0, 1, 2, 3
         ("unbiased", 20),
         ("unbiased_5x5", 20),
         ("quickstart_seeds", 10),
+        ("termination_bias", 20),
     ],
 )
 def test_checked_in_specs_validate(tmp_path: Path, name: str, trials: int) -> None:
