@@ -185,7 +185,7 @@ def quickstart(
         iterations: PPO iterations of the thesis method (4,096 env steps each).
         episodes: Episodes for each final evaluation.
         seed: Seed of everything.
-        compile: torch.compile the PPO step (default: when a C++ compiler is on PATH; a minute, then ~2x faster).
+        compile: torch.compile the PPO step (default: when a C++ compiler is on PATH; about 2 minutes, then ~2x faster).
     """
     from teamgail.showcase import run_quickstart
 

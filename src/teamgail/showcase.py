@@ -93,7 +93,7 @@ def run_quickstart(
 ) -> Path:
     """Demos → expert vs Table 2 → train `ours` for ``iterations`` → learned vs expert vs random; returns report.md.
 
-    ``compile`` (default: when a C++ compiler is found) compiles the PPO step (a minute, then ~2× faster).
+    ``compile`` (default: when a C++ compiler is found) compiles the PPO step (about 2 minutes cold, then ~2× faster).
 
     Rerunning in the same ``out`` redoes only the stages whose settings changed (``StageLog``).
     """

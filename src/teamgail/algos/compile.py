@@ -2,8 +2,9 @@
 
 An update is bound by per-operation overhead on CPU (docs/performance.md): hundreds of tiny ops per
 minibatch. Compiling the whole step — forward, backward, clip and Adam — fuses it into one program,
-at the cost of about a minute of compilation per process. The networks themselves are not wrapped,
-so state dicts and checkpoints are identical with and without compilation.
+at the cost of one to a few minutes of compilation per process (seconds once inductor's on-disk
+cache holds the programs). The networks themselves are not wrapped, so state dicts and checkpoints
+are identical with and without compilation.
 """
 
 from __future__ import annotations

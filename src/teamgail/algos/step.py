@@ -134,7 +134,7 @@ class PopulationStep:
     ``grad_norm``. Each optimiser holds its member's parameters in one group (any others it holds
     are left as Adam leaves parameters without a gradient). Between ``begin()`` and ``end()`` the
     stacked tensors are the parameters (the members' modules are stale); ``compile``:
-    ``torch.compile`` the step (a C++ compiler is needed; the first call compiles for a minute).
+    ``torch.compile`` the step (a C++ compiler is needed; the first call compiles for a minute or more).
     """
 
     def __init__(

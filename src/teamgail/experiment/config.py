@@ -163,7 +163,7 @@ class TrainConfig:
     """torch intra-op threads (1 is fastest for these small models and lets runs share cores)."""
     compile: bool = False
     """torch.compile each PPO minibatch step (loss, backward, clip, Adam) into one program: ~2x faster easy
-    iterations after about a minute of compilation per process (worth it from ~100 iterations; needs a C++
+    iterations after one to a few minutes of compilation per process (worth it from ~100 iterations; needs a C++
     compiler; results differ from eager in the last float bits)."""
     model: ModelConfig = field(default_factory=ModelConfig)
     """Policy and critic."""
