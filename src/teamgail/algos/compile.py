@@ -44,9 +44,10 @@ def maybe_compile(fn: F, enabled: bool, device: str = "cpu") -> F:
     """``fn`` itself, or ``torch.compile(fn)`` with static shapes (every minibatch has the same shape).
 
     On the CPU the program gets inductor's C++ wrapper: its kernels and the code that calls them are
-    one C++ file, compiled once, instead of one compiler run per kernel (some 70 for the PPO step)
-    and a Python wrapper, so a cold start compiles faster (docs/performance.md). That file is a Python
-    extension, so it needs Python's C headers; without them the kernels keep the Python wrapper.
+    one C++ file, compiled once, instead of one compiler run per kernel (some 70 for the PPO and
+    discriminator steps) and a Python wrapper, so a cold start compiles faster (docs/performance.md).
+    That file is a Python extension, so it needs Python's C headers; without them the kernels keep
+    the Python wrapper.
     """
     if not enabled:
         return fn
