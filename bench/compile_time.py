@@ -29,7 +29,7 @@ def measure(env_id: str, iterations: int, wrapper: str) -> dict[str, float]:
     if wrapper == "python":
         compile_fn = torch.compile
 
-        def python_wrapper(fn, dynamic=None, options=None):  # type: ignore[no-untyped-def]
+        def python_wrapper(fn, dynamic=None, options=None):
             rest = {k: v for k, v in (options or {}).items() if k != "cpp_wrapper"} or None
             return compile_fn(fn, dynamic=dynamic, options=rest)
 

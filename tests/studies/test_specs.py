@@ -11,7 +11,8 @@ from teamgail.experiment.config import resolve, to_dict
 from teamgail.experiment.spec import load_spec
 
 STUDIES = Path(__file__).resolve().parents[2] / "studies"
-SEEDS = {"table2": {0}, "unbiased": {0, 1, 2, 3, 4}, "unbiased_5x5": {0, 1, 2, 3, 4}, "quickstart_seeds": {0, 1, 2, 3, 4}, "termination_bias": {0, 1, 2, 3, 4}}
+FIVE = {0, 1, 2, 3, 4}
+SEEDS = {"table2": {0}, "unbiased": FIVE, "unbiased_5x5": FIVE, "quickstart_seeds": FIVE, "termination_bias": FIVE}
 """The specs whose seeds are not the thesis' three."""
 
 

@@ -13,7 +13,7 @@ import shutil
 import sysconfig
 from collections.abc import Callable
 from pathlib import Path
-from typing import TypeVar
+from typing import Any, TypeVar
 
 import torch
 
@@ -53,5 +53,5 @@ def maybe_compile(fn: F, enabled: bool, device: str = "cpu") -> F:
         return fn
     check_compiler()
     cpp_wrapper = torch.device(device).type == "cpu" and has_python_headers()
-    options = {"cpp_wrapper": True} if cpp_wrapper else None
+    options: dict[str, str | int | bool | Callable[..., Any]] | None = {"cpp_wrapper": True} if cpp_wrapper else None
     return torch.compile(fn, dynamic=False, options=options)  # type: ignore[return-value]
