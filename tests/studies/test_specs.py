@@ -12,7 +12,14 @@ from teamgail.experiment.spec import load_spec
 
 STUDIES = Path(__file__).resolve().parents[2] / "studies"
 FIVE = {0, 1, 2, 3, 4}
-SEEDS = {"table2": {0}, "unbiased": FIVE, "unbiased_5x5": FIVE, "quickstart_seeds": FIVE, "termination_bias": FIVE}
+SEEDS = {
+    "table2": {0},
+    "unbiased": FIVE,
+    "unbiased_5x5": FIVE,
+    "quickstart_seeds": FIVE,
+    "termination_bias": FIVE,
+    "claims_seeds": FIVE,
+}
 """The specs whose seeds are not the thesis' three."""
 
 
@@ -44,6 +51,7 @@ SEEDS = {"table2": {0}, "unbiased": FIVE, "unbiased_5x5": FIVE, "quickstart_seed
         ("unbiased_5x5", 20),
         ("quickstart_seeds", 10),
         ("termination_bias", 20),
+        ("claims_seeds", 15),
     ],
 )
 def test_checked_in_specs_validate(tmp_path: Path, name: str, trials: int) -> None:
