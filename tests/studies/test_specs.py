@@ -52,6 +52,7 @@ SEEDS = {
         ("quickstart_seeds", 10),
         ("termination_bias", 20),
         ("claims_seeds", 15),
+        ("disc_schedule_500", 6),
     ],
 )
 def test_checked_in_specs_validate(tmp_path: Path, name: str, trials: int) -> None:
