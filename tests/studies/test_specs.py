@@ -53,6 +53,7 @@ SEEDS = {
         ("termination_bias", 20),
         ("claims_seeds", 15),
         ("disc_schedule_500", 6),
+        ("disc_schedule_5x5", 6),
     ],
 )
 def test_checked_in_specs_validate(tmp_path: Path, name: str, trials: int) -> None:
