@@ -54,6 +54,7 @@ SEEDS = {
         ("claims_seeds", 15),
         ("disc_schedule_500", 6),
         ("disc_schedule_5x5", 6),
+        ("disc_schedule_biased", 6),
     ],
 )
 def test_checked_in_specs_validate(tmp_path: Path, name: str, trials: int) -> None:
