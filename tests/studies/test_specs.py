@@ -19,6 +19,7 @@ SEEDS = {
     "quickstart_seeds": FIVE,
     "termination_bias": FIVE,
     "claims_seeds": FIVE,
+    "control_fc5": FIVE,
 }
 """The specs whose seeds are not the thesis' three."""
 
@@ -55,6 +56,7 @@ SEEDS = {
         ("disc_schedule_500", 6),
         ("disc_schedule_5x5", 6),
         ("disc_schedule_biased", 6),
+        ("control_fc5", 5),
     ],
 )
 def test_checked_in_specs_validate(tmp_path: Path, name: str, trials: int) -> None:
