@@ -160,7 +160,8 @@ def test_train_takes_the_step_it_is_given_in_place_of_its_own() -> None:
     batches = [(random_obs(spec, (8,), gen), random_actions(spec, (8,), gen)) for _ in range(2)]
     seen: list[tuple] = []
 
-    def step(policy_batch: tuple, expert_batch: tuple) -> dict[str, torch.Tensor]:
+    def step(policy_batch: tuple, expert_batch: tuple, mix: torch.Tensor | None) -> dict[str, torch.Tensor]:
+        assert mix is None  # no gradient penalty: no interpolation weights drawn
         seen.append((policy_batch, expert_batch))
         return {"disc_loss": torch.tensor(0.25)}
 

@@ -57,6 +57,8 @@ SEEDS = {
         ("disc_schedule_5x5", 6),
         ("disc_schedule_biased", 6),
         ("control_fc5", 5),
+        ("unbiased_regularisers", 12),
+        ("disc_schedule_1e3", 6),
     ],
 )
 def test_checked_in_specs_validate(tmp_path: Path, name: str, trials: int) -> None:

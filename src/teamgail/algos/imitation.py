@@ -27,7 +27,7 @@ from teamgail.algos.rollout import RolloutBuffer
 from teamgail.algos.step import PopulationStep, runs_functional, stack_members
 from teamgail.algos.trainer import Hooks
 from teamgail.data.samplers import DemoSegments, SegmentSampler, TransitionSampler, rollout_sampler
-from teamgail.discriminators import DiscriminatorLoss, DiscriminatorTrainer, imitation_reward, steps_per_rollout
+from teamgail.discriminators import DiscriminatorTrainer, imitation_reward, steps_per_rollout
 from teamgail.discriminators.absorbing import AbsorbingState, absorbing_share
 from teamgail.discriminators.rewards import RewardTransform, log_d
 from teamgail.errors import TeamGailError
@@ -96,9 +96,10 @@ class DiscriminatorProgram:
         assert trainer.optimizer is not None, "an untrained discriminator takes no steps"
         # The members of a population have one discriminator each: those of one structure share one program.
         disc = trainer.disc
-        share = ("discriminator", type(disc).__name__, repr(disc), repr(disc.spec), _buffers(disc), device)
+        loss = trainer.loss
+        share = ("discriminator", type(disc).__name__, repr(disc), repr(disc.spec), _buffers(disc), loss.grad_penalty)
         self.program = PopulationStep(
-            [DiscriminatorLoss(disc)], [trainer.optimizer], math.inf, compile=compile, device=device, share=share
+            [loss], [trainer.optimizer], math.inf, compile=compile, device=device, share=(*share, device)
         )
 
     def __enter__(self) -> DiscriminatorProgram:
@@ -109,10 +110,13 @@ class DiscriminatorProgram:
         self.program.end()
 
     def __call__(
-        self, policy_batch: tuple[dict[str, Tensor], Tensor], expert_batch: tuple[dict[str, Tensor], Tensor]
+        self,
+        policy_batch: tuple[dict[str, Tensor], Tensor],
+        expert_batch: tuple[dict[str, Tensor], Tensor],
+        mix: Tensor | None = None,
     ) -> dict[str, Tensor]:
         """One Adam step on L_D for a policy and an expert batch; the same stats as ``DiscriminatorTrainer.step``."""
-        stats = self.program(*stack_members([(*policy_batch, *expert_batch)]))
+        stats = self.program(*stack_members([(*policy_batch, *expert_batch, mix)]))
         return {k: v[0] for k, v in stats.items() if k != "grad_norm"}
 
 

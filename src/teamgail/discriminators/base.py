@@ -2,8 +2,9 @@
 
 A discriminator maps a batch of whole-team transitions to one logit per agent, expert high:
 ``forward(obs {class: [..., N_c, O_c]}, actions long [..., N]) -> logits [..., N]`` in canonical
-agent order. Variants (``local``, ``central``, ``mixed``) only assemble their inputs; the loss,
-the optimiser and the step loop live here, once.
+agent order. Variants (``local``, ``central``, ``mixed``) only assemble their inputs (``features``: one
+row per logit) and their heads; the loss, the optional gradient penalty on those rows, the optimiser
+and the step loop live here, once.
 
 Loss (DESIGN "Losses", the corrected form of the thesis' misprinted Eq. 2):
 ``L_D = mean_i [ E_expert softplus(-ℓ_i) + E_policy softplus(ℓ_i) ]``, i.e. the binary cross
@@ -18,6 +19,7 @@ from typing import ClassVar, NamedTuple
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
+from torch.func import vjp
 
 from teamgail.errors import TeamGailError
 from teamgail.spaces import TeamSpec
@@ -34,9 +36,11 @@ class Transitions(NamedTuple):
 
 Sampler = Callable[[int], tuple[dict[str, Tensor], Tensor]]
 """``sampler(batch)`` -> (obs {class: [batch, N_c, O_c]}, actions long [batch, N]); a ``Transitions`` fits."""
-StepFn = Callable[[tuple[dict[str, Tensor], Tensor], tuple[dict[str, Tensor], Tensor]], dict[str, Tensor]]
-"""``step(policy_batch, expert_batch)`` -> detached stats: one update on L_D (``DiscriminatorTrainer.step``, or
-the same step compiled as one program by ``algos.imitation``)."""
+StepFn = Callable[
+    [tuple[dict[str, Tensor], Tensor], tuple[dict[str, Tensor], Tensor], Tensor | None], dict[str, Tensor]
+]
+"""``step(policy_batch, expert_batch, mix)`` -> detached stats: one update on L_D (``DiscriminatorTrainer.step``, or
+the same step compiled as one program by ``algos.imitation``); ``mix``: the gradient penalty's weights, or None."""
 
 
 def mlp(in_dim: int, hidden: int, out_dim: int = 1) -> nn.Sequential:
@@ -69,9 +73,44 @@ class Discriminator(nn.Module):
         self.spec = spec
         self.trainable = True
 
-    def forward(self, obs: dict[str, Tensor], actions: Tensor) -> Tensor:  # pragma: no cover - abstract
-        """obs {class: [..., N_c, O_c]}, actions long [..., N] -> logits [..., N] (expert high)."""
+    def features(self, obs: dict[str, Tensor], actions: Tensor) -> dict[str, Tensor]:  # pragma: no cover - abstract
+        """obs {class: [..., N_c, O_c]}, actions long [..., N] -> input rows {key: [..., R_k, F_k]} (one-hot actions
+        included), each row the whole input of one logit."""
         raise NotImplementedError
+
+    def row_logits(self, feats: dict[str, Tensor]) -> dict[str, Tensor]:  # pragma: no cover - abstract
+        """Input rows {key: [..., R_k, F_k]} -> one logit per row {key: [..., R_k]}, each a function of its own row."""
+        raise NotImplementedError
+
+    def agent_logits(self, rows: dict[str, Tensor]) -> Tensor:
+        """Row logits {key: [..., R_k]} -> logits [..., N] in canonical agent order (default: one row per agent, the
+        keys being the classes in canonical order)."""
+        return torch.cat(list(rows.values()), dim=-1)
+
+    def forward(self, obs: dict[str, Tensor], actions: Tensor) -> Tensor:
+        """obs {class: [..., N_c, O_c]}, actions long [..., N] -> logits [..., N] (expert high)."""
+        return self.agent_logits(self.row_logits(self.features(obs, actions)))
+
+
+def class_logits(mlps: nn.ModuleDict, feats: dict[str, Tensor]) -> dict[str, Tensor]:
+    """Per class its MLP over every agent's row at once: {class: [..., N_c, F_c]} -> {class: [..., N_c]}."""
+    return {name: mlps[name](x).squeeze(-1) for name, x in feats.items()}
+
+
+def gradient_penalty(disc: Discriminator, expert: dict[str, Tensor], policy: dict[str, Tensor], mix: Tensor) -> Tensor:
+    """The WGAN-GP penalty (Gulrajani et al. 2017), as DAC (Kostrikov et al. 2019) puts it on GAIL's discriminator.
+
+    ``mean_rows (‖∇_x ℓ(x̂)‖ − 1)²`` at ``x̂ = u x_E + (1 − u) x_π``: input rows {key: [B, R_k, F_k]} of B expert
+    and B policy transitions (``Discriminator.features``), ``mix`` u [B] drawn from U(0, 1) per transition pair.
+    Each logit depends on its own row only, so the pullback of ones gives every row's own input gradient. Not in
+    the thesis: a regulariser of the unbiased method (docs/results.md, absorbing states).
+    """
+    u = mix.reshape(-1, 1, 1)
+    points = {k: u * expert[k] + (1.0 - u) * policy[k] for k in expert}
+    rows, pullback = vjp(disc.row_logits, points)[:2]  # (outputs, pullback); typed as if it had an aux output
+    (grads,) = pullback({k: torch.ones_like(v) for k, v in rows.items()})
+    norms = torch.cat([torch.linalg.vector_norm(g, dim=-1) for g in grads.values()], dim=-1)  # [B, Σ R_k]
+    return ((norms - 1.0) ** 2).mean()
 
 
 def discriminator_loss(logits_expert: Tensor, logits_policy: Tensor) -> Tensor:
@@ -90,9 +129,12 @@ class DiscriminatorLoss(nn.Module):
     """``(policy obs, policy actions, expert obs, expert actions) -> (L_D, stats)``: one step's loss as a module,
     so a functional step (``algos.step.PopulationStep``) can differentiate and compile it."""
 
-    def __init__(self, disc: Discriminator) -> None:
+    def __init__(self, disc: Discriminator, grad_penalty: float = 0.0) -> None:
+        """``grad_penalty``: weight λ_GP of ``gradient_penalty`` added to L_D (0: the thesis' L_D alone)."""
         super().__init__()
-        self.disc = disc
+        if grad_penalty < 0:
+            raise TeamGailError(f"the gradient penalty's weight must be ≥ 0, got {grad_penalty}.")
+        self.disc, self.grad_penalty = disc, float(grad_penalty)
 
     def forward(
         self,
@@ -100,12 +142,26 @@ class DiscriminatorLoss(nn.Module):
         policy_actions: Tensor,
         expert_obs: dict[str, Tensor],
         expert_actions: Tensor,
+        mix: Tensor | None = None,
     ) -> tuple[Tensor, dict[str, Tensor]]:
-        """L_D of a policy batch and an expert batch (obs {class: [B, N_c, O_c]}, actions long [B, N]) and its stats."""
-        logits_policy = self.disc(policy_obs, policy_actions)
-        logits_expert = self.disc(expert_obs, expert_actions)
+        """L_D (+ λ_GP·GP) of a policy and an expert batch (obs {class: [B, N_c, O_c]}, actions long [B, N]) and its
+        stats; ``mix`` [B]: the penalty's interpolation weights (needed when λ_GP > 0)."""
+        disc = self.disc
+        feats_policy, feats_expert = (
+            disc.features(policy_obs, policy_actions),
+            disc.features(expert_obs, expert_actions),
+        )
+        logits_policy = disc.agent_logits(disc.row_logits(feats_policy))
+        logits_expert = disc.agent_logits(disc.row_logits(feats_expert))
         loss = discriminator_loss(logits_expert, logits_policy)
-        return loss, _stats(loss, logits_expert.detach(), logits_policy.detach())
+        stats = _stats(loss, logits_expert, logits_policy)
+        if self.grad_penalty > 0:
+            if mix is None:
+                raise TeamGailError("a gradient penalty needs its interpolation weights (mix).")
+            penalty = gradient_penalty(disc, feats_expert, feats_policy, mix)
+            loss = loss + self.grad_penalty * penalty
+            stats["disc_grad_penalty"] = penalty.detach()
+        return loss, stats
 
 
 def steps_per_rollout(rollout_steps: int, batch: int = 128) -> int:
@@ -121,28 +177,43 @@ class DiscriminatorTrainer:
     which measures what the per-step cost of ``log D`` (the termination bias) achieves alone.
     """
 
-    def __init__(self, disc: Discriminator, lr: float) -> None:
-        """``lr``: Adam learning rate (thesis 1e-5, central 1e-3)."""
+    def __init__(
+        self, disc: Discriminator, lr: float, grad_penalty: float = 0.0, generator: torch.Generator | None = None
+    ) -> None:
+        """``lr``: Adam learning rate (thesis 1e-5, central 1e-3); ``grad_penalty``: λ_GP (``DiscriminatorLoss``), its
+        interpolation weights drawn from ``generator`` (required when λ_GP > 0)."""
         if lr <= 0:
             raise TeamGailError(f"the discriminator learning rate must be positive, got {lr}.")
-        self.disc = disc
+        if grad_penalty > 0 and generator is None:
+            raise TeamGailError("a gradient penalty needs a generator for its interpolation weights.")
+        self.disc, self.generator = disc, generator
+        self.loss = DiscriminatorLoss(disc, grad_penalty)
+        """L_D (+ λ_GP·GP) as a module: this trainer's eager step and the compiled program compute it."""
         params = [p for p in disc.parameters() if p.requires_grad]
         self.optimizer = torch.optim.Adam(params, lr=lr) if disc.trainable and params else None
 
     def step(
-        self, policy_batch: tuple[dict[str, Tensor], Tensor], expert_batch: tuple[dict[str, Tensor], Tensor]
+        self,
+        policy_batch: tuple[dict[str, Tensor], Tensor],
+        expert_batch: tuple[dict[str, Tensor], Tensor],
+        mix: Tensor | None = None,
     ) -> dict[str, Tensor]:
         """One Adam step on L_D for a policy and an expert batch (obs, actions); returns detached stats."""
         if self.optimizer is None:
             raise TeamGailError("this discriminator is not trainable (the control method); do not call step().")
         self.disc.train()
-        logits_policy = self.disc(*policy_batch)
-        logits_expert = self.disc(*expert_batch)
-        loss = discriminator_loss(logits_expert, logits_policy)
+        loss, stats = self.loss(*policy_batch, *expert_batch, mix)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.optimizer.step()
-        return _stats(loss, logits_expert, logits_policy)
+        return stats
+
+    def draw_mix(self, batch: int) -> Tensor | None:
+        """The gradient penalty's interpolation weights u [batch] ~ U(0, 1) for one step (None without a penalty)."""
+        if self.loss.grad_penalty == 0:
+            return None
+        assert self.generator is not None
+        return torch.rand(batch, generator=self.generator)
 
     def train(
         self,
@@ -167,7 +238,7 @@ class DiscriminatorTrainer:
         totals: dict[str, Tensor] = {}
         take = self.step if step is None else step
         for _ in range(n_steps):
-            stats = take(policy_sampler(batch), expert_sampler(batch))
+            stats = take(policy_sampler(batch), expert_sampler(batch), self.draw_mix(batch))
             for k, v in stats.items():
                 totals[k] = totals[k] + v if k in totals else v
         out = {k: float(v) / max(n_steps, 1) for k, v in totals.items()}

@@ -30,9 +30,17 @@ class CentralDiscriminator(Discriminator):
         if generator is not None:
             init_parameters(self, generator)
 
-    def forward(self, obs: dict[str, Tensor], actions: Tensor) -> Tensor:
-        """obs {class: [..., N_c, O_c]}, actions long [..., N] -> logits [..., N], equal across agents."""
-        shared = self.mlp(central_features(self.spec, obs, actions))  # [..., 1]
+    def features(self, obs: dict[str, Tensor], actions: Tensor) -> dict[str, Tensor]:
+        """obs {class: [..., N_c, O_c]}, actions long [..., N] -> {"team": [..., 1, Σ O_j + Σ A_j]} (one row)."""
+        return {"team": central_features(self.spec, obs, actions).unsqueeze(-2)}
+
+    def row_logits(self, feats: dict[str, Tensor]) -> dict[str, Tensor]:
+        """{"team": [..., 1, F]} -> {"team": [..., 1]}: the team's one logit."""
+        return {"team": self.mlp(feats["team"]).squeeze(-1)}
+
+    def agent_logits(self, rows: dict[str, Tensor]) -> Tensor:
+        """{"team": [..., 1]} -> logits [..., N], equal across agents."""
+        shared = rows["team"]
         # expand (a view): every agent's reward is the same team reward; the loss's mean over agents
         # then equals the per-row BCE, so the central variant is the plain single-output GAIL on the team.
         return shared.expand(*shared.shape[:-1], self.spec.n_agents)

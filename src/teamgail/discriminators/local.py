@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from teamgail.discriminators.base import Discriminator, mlp, one_hot_actions
+from teamgail.discriminators.base import Discriminator, class_logits, mlp, one_hot_actions
 from teamgail.nn.policy import init_parameters
 from teamgail.spaces import TeamSpec
 
@@ -19,10 +19,13 @@ class LocalDiscriminator(Discriminator):
         if generator is not None:
             init_parameters(self, generator)
 
-    def forward(self, obs: dict[str, Tensor], actions: Tensor) -> Tensor:
-        """obs {class: [..., N_c, O_c]}, actions long [..., N] -> logits [..., N] (expert high)."""
+    def features(self, obs: dict[str, Tensor], actions: Tensor) -> dict[str, Tensor]:
+        """obs {class: [..., N_c, O_c]}, actions long [..., N] -> the rows ``[o_i, onehot a_i]``,
+        {class: [..., N_c, O_c + A_c]}."""
         first = obs[self.spec.classes[0].name]
         onehots = one_hot_actions(self.spec, actions, first.dtype)
-        # One MLP call per class over all its agents at once: input [..., N_c, O_c + A_c].
-        logits = [self.mlps[c.name](torch.cat([obs[c.name], onehots[c.name]], dim=-1)) for c in self.spec.classes]
-        return torch.cat(logits, dim=-2).squeeze(-1)
+        return {c.name: torch.cat([obs[c.name], onehots[c.name]], dim=-1) for c in self.spec.classes}
+
+    def row_logits(self, feats: dict[str, Tensor]) -> dict[str, Tensor]:
+        """{class: [..., N_c, O_c + A_c]} -> {class: [..., N_c]}: one MLP call per class over all its agents at once."""
+        return class_logits(self.mlps, feats)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from teamgail.discriminators.base import Discriminator, mlp, one_hot_actions
+from teamgail.discriminators.base import Discriminator, class_logits, mlp, one_hot_actions
 from teamgail.nn.policy import init_parameters
 from teamgail.spaces import TeamSpec
 
@@ -60,8 +60,11 @@ class MixedDiscriminator(Discriminator):
         if generator is not None:
             init_parameters(self, generator)
 
-    def forward(self, obs: dict[str, Tensor], actions: Tensor) -> Tensor:
-        """obs {class: [..., N_c, O_c]}, actions long [..., N] -> logits [..., N] (expert high)."""
+    def features(self, obs: dict[str, Tensor], actions: Tensor) -> dict[str, Tensor]:
+        """obs {class: [..., N_c, O_c]}, actions long [..., N] -> {class: [..., N_c, Σ_j O_j + A_c]}."""
         index = {c.name: getattr(self, f"_idx_{c.name}") for c in self.spec.classes}
-        feats = mixed_features(self.spec, obs, actions, index)
-        return torch.cat([self.mlps[c.name](feats[c.name]) for c in self.spec.classes], dim=-2).squeeze(-1)
+        return mixed_features(self.spec, obs, actions, index)
+
+    def row_logits(self, feats: dict[str, Tensor]) -> dict[str, Tensor]:
+        """{class: [..., N_c, Σ_j O_j + A_c]} -> {class: [..., N_c]}, agent i's logit from its own row (expert high)."""
+        return class_logits(self.mlps, feats)

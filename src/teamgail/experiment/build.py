@@ -127,7 +127,7 @@ def build_imitation(
         kind, lr = (im.discriminator if method.trains_discriminator else "control"), im.disc_lr
     disc = make_discriminator(kind, spec, im.disc_hidden, stream_generator(cfg.seed, "disc_init"))
     data_gen = stream_generator(cfg.seed, "disc_data")
-    trainer = DiscriminatorTrainer(disc, lr)
+    trainer = DiscriminatorTrainer(disc, lr, im.grad_penalty, data_gen)
     gail = cfg.uses_demos and method.reward == "discriminator"
     expert = demo_sampler(demos, spec, stream_generator(cfg.seed, "expert")) if gail and demos is not None else None
     bc = None

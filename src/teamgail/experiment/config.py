@@ -87,6 +87,9 @@ class ImitationConfig:
     """Discriminator steps per iteration: rollout = rollout_steps // disc_batch, each rollout transition once (the
     reference code's schedule, 32 easy); minibatch = one per PPO minibatch, epochs × minibatches per epoch (192
     easy), the reading of thesis §4.4, where a minibatch updates "the discriminator and the policy simultaneously"."""
+    grad_penalty: float = 0.0
+    """λ_GP, weight of a gradient penalty on L_D: WGAN-GP's (‖∇ℓ‖ − 1)² at interpolated expert and policy inputs,
+    as DAC puts it on GAIL (10 there). Not in the thesis; 0 keeps it out."""
     reward: RewardKind = "log_d"
     """Reward from the logit ℓ: log_d = log D (≤ 0, per-step cost), neg_log_one_minus_d = -log(1-D), logit = ℓ."""
     absorbing: bool = False
@@ -286,6 +289,10 @@ def validate(cfg: TrainConfig) -> None:
             )
         names = " or ".join(repr(m) for m in methods_with_channel(cfg.comm_channel))
         raise TeamGailError(f"comm_channel {cfg.comm_channel!r} is only available with method {names}.")
+    if cfg.imitation.grad_penalty > 0 and not spec.trains_discriminator:
+        raise TeamGailError(
+            f"imitation.grad_penalty regularises a trained discriminator; method {cfg.method!r} has none."
+        )
     if spec.reward == "env" and cfg.imitation.absorbing:
         raise TeamGailError("imitation.absorbing shapes a discriminator's reward; method 'rl' uses the env's reward.")
     if cfg.imitation.absorbing and not cfg.ppo.gamma < 1:
@@ -304,7 +311,7 @@ def validate(cfg: TrainConfig) -> None:
 def _validate_imitation(cfg: TrainConfig) -> None:
     """The imitation fields and their combinations with the method and the comm mode."""
     im, comm, spec = cfg.imitation, cfg.model.comm, method_spec(cfg.method)
-    for name in ("disc_lr", "pretrain_lr", "reconstruction", "bc_weight"):
+    for name in ("disc_lr", "pretrain_lr", "reconstruction", "bc_weight", "grad_penalty"):
         value = getattr(im, name)
         if value is not None and (not math.isfinite(value) or value < 0 or (name.endswith("_lr") and value == 0)):
             raise TeamGailError(f"imitation.{name} must be a finite number ≥ 0 (lr > 0), got {value}.")
