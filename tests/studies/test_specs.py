@@ -16,6 +16,7 @@ SEEDS = {
     "table2": {0},
     "unbiased": FIVE,
     "unbiased_5x5": FIVE,
+    "lfd_central": {0},
     "quickstart_seeds": FIVE,
     "termination_bias": FIVE,
     "claims_seeds": FIVE,
@@ -59,6 +60,8 @@ SEEDS = {
         ("control_fc5", 5),
         ("unbiased_regularisers", 12),
         ("disc_schedule_1e3", 6),
+        ("reconstruction_sum", 6),
+        ("lfd_central", 6),
     ],
 )
 def test_checked_in_specs_validate(tmp_path: Path, name: str, trials: int) -> None:
