@@ -90,6 +90,10 @@ def test_comm_channel_defaults_to_the_methods(method: str, channel: str) -> None
         (TrainConfig(method="ours", comm_channel="discrete"), "only available with method 'rl'"),
         (TrainConfig(method="comm-lfd", comm_channel="differentiable"), "only through the discrete channel"),
         (TrainConfig(method="rl", imitation=ImitationConfig(absorbing=True)), "method 'rl' uses the env's reward"),
+        (TrainConfig(method="ours", imitation=ImitationConfig(grad_penalty=-1.0)), "grad_penalty"),
+        (TrainConfig(method="ours", imitation=ImitationConfig(grad_penalty=float("nan"))), "grad_penalty"),
+        (TrainConfig(method="control", imitation=ImitationConfig(grad_penalty=10.0)), "method 'control' has none"),
+        (TrainConfig(method="rl", imitation=ImitationConfig(grad_penalty=10.0)), "method 'rl' has none"),
         (
             TrainConfig(method="ours", ppo=PPOConfig(gamma=1.0), imitation=ImitationConfig(absorbing=True)),
             "gamma < 1",
@@ -121,10 +125,11 @@ def test_resume_after_crash_equals_uninterrupted_for_ours(
     assert [p.name for p in (tmp_path / "crash").glob("demos-*.h5")] == ["demos-pcp-5x5-400-seed0.h5"]
 
 
-def test_absorbing_run_resumes_exactly_and_old_configs_load_without_the_switch(
+def test_absorbing_run_with_a_gradient_penalty_resumes_exactly_and_old_configs_load_without_the_switches(
     tmp_path: Path, killed_at: Callable[[int], Any]
 ) -> None:
-    im = dataclasses.replace(OURS.imitation, absorbing=True, bc="none")
+    # The penalty's interpolation weights come from the checkpointed discriminator-data generator.
+    im = dataclasses.replace(OURS.imitation, absorbing=True, bc="none", grad_penalty=10.0)
     cfg = dataclasses.replace(OURS, env="pp-5x5", iterations=3, imitation=im)
     full = run_mod.train(cfg, run_dir=tmp_path / "full")
     with killed_at(3):
@@ -132,12 +137,13 @@ def test_absorbing_run_resumes_exactly_and_old_configs_load_without_the_switch(
     run_mod.resume(tmp_path / "crash")
     a = _values(run_mod.MetricsFile.read(tmp_path / "full" / "metrics.csv"))
     assert a == _values(run_mod.MetricsFile.read(tmp_path / "crash" / "metrics.csv"))
-    assert {"absorbing_logit", "absorbing_share_policy", "absorbing_share_expert"} <= set(a[0])
+    assert {"absorbing_logit", "absorbing_share_policy", "absorbing_share_expert", "disc_grad_penalty"} <= set(a[0])
     assert 0 < float(a[0]["absorbing_share_expert"]) < 0.2 and full["iterations"] == 3
-    # config.json files written before the switch existed have no "absorbing" key: they mean off.
+    # config.json files written before the switches existed have no "absorbing" or "grad_penalty" key: off.
     data = to_dict(resolve(OURS))
-    del data["imitation"]["absorbing"]
-    assert from_dict(TrainConfig, data).imitation.absorbing is False
+    del data["imitation"]["absorbing"], data["imitation"]["grad_penalty"]
+    old = from_dict(TrainConfig, data).imitation
+    assert old.absorbing is False and old.grad_penalty == 0.0
 
 
 def test_pretrain_changes_the_policy_before_iteration_one(tmp_path: Path) -> None:

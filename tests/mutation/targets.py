@@ -60,7 +60,14 @@ TARGETS: tuple[Target, ...] = (
         ("algos/test_aux_math.py", "algos/test_fidelity_options.py"),
         exclude=("<module>", "Imitation", "DiscriminatorProgram", "_buffers"),
     ),
-    Target("discriminators/base.py", ("discriminators/test_disc_training.py", "discriminators/test_disc_math.py")),
+    Target(
+        "discriminators/base.py",
+        (
+            "discriminators/test_disc_training.py",
+            "discriminators/test_disc_math.py",
+            "discriminators/test_grad_penalty.py",
+        ),
+    ),
     Target(
         "discriminators/mixed.py", ("discriminators/test_disc_architectures.py", "discriminators/test_disc_math.py")
     ),
