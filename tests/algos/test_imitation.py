@@ -205,3 +205,36 @@ def test_gail_learns_the_relay_task() -> None:
     history = [train_iteration(learner, **im.hooks())["env_reward"] for _ in range(15)]
     assert statistics.fmean(history[:2]) < 0.65
     assert statistics.fmean(history[-3:]) > 0.8, history
+
+
+def _shifted(buf, k: int):  # type: ignore[no-untyped-def]
+    """The rollout with every observation shifted by k: a distinct rollout of the same shapes."""
+    return dataclasses.replace(buf, obs={c: v + k for c, v in buf.obs.items()})
+
+
+def test_the_replay_pools_the_last_rollouts_for_the_policy_side_and_resumes_them(pcp: dict) -> None:
+    bufs = [_shifted(pcp["buf"], k) for k in range(4)]
+    im = _imitation(pcp, disc_replay=3)
+    for buf in bufs:
+        im.fit_reward(buf)
+    assert [o for o, _ in im.replay] == [b.obs for b in bufs[1:]]  # the last three, oldest first
+    side = im._policy_side(bufs[3])  # a fifth call keeps bufs[2:] and this one again
+    n = bufs[0].num_steps
+    assert side.size == 3 * n
+    for c in pcp["buf"].obs:  # the pool is those rollouts' transitions, in order
+        want = torch.cat([b.obs[c].flatten(0, 1) for b in (bufs[2], bufs[3], bufs[3])])
+        torch.testing.assert_close(side.obs[c], want)
+    # The replay travels in the checkpoint: a fresh Imitation restored from it pools the same rollouts.
+    again = _imitation(pcp, disc_replay=3)
+    again.load_state_dict(copy.deepcopy(im.state_dict()))
+    assert all(torch.equal(a[1], b[1]) for a, b in zip(again.replay, im.replay)) and len(again.replay) == 3
+    with pytest.raises(TeamGailError, match="keeps 3 rollouts, this run 2"):
+        _imitation(pcp, disc_replay=2).load_state_dict(im.state_dict())
+    with pytest.raises(TeamGailError, match="disc_replay"):
+        _imitation(pcp, disc_replay=0)
+
+
+def test_without_replay_the_policy_side_is_the_fresh_rollout_alone(pcp: dict) -> None:
+    im = _imitation(pcp)
+    side = im._policy_side(pcp["buf"])
+    assert side.size == pcp["buf"].num_steps and im.replay == [] and im.state_dict()["replay"] == []

@@ -92,8 +92,10 @@ def test_comm_channel_defaults_to_the_methods(method: str, channel: str) -> None
         (TrainConfig(method="rl", imitation=ImitationConfig(absorbing=True)), "method 'rl' uses the env's reward"),
         (TrainConfig(method="ours", imitation=ImitationConfig(grad_penalty=-1.0)), "grad_penalty"),
         (TrainConfig(method="ours", imitation=ImitationConfig(grad_penalty=float("nan"))), "grad_penalty"),
-        (TrainConfig(method="control", imitation=ImitationConfig(grad_penalty=10.0)), "method 'control' has none"),
-        (TrainConfig(method="rl", imitation=ImitationConfig(grad_penalty=10.0)), "method 'rl' has none"),
+        (TrainConfig(method="control", imitation=ImitationConfig(grad_penalty=10.0)), "method 'control' trains none"),
+        (TrainConfig(method="rl", imitation=ImitationConfig(grad_penalty=10.0)), "method 'rl' trains none"),
+        (TrainConfig(method="ours", imitation=ImitationConfig(disc_replay=0)), "disc_replay"),
+        (TrainConfig(method="control", imitation=ImitationConfig(disc_replay=4)), "method 'control' trains none"),
         (
             TrainConfig(method="ours", ppo=PPOConfig(gamma=1.0), imitation=ImitationConfig(absorbing=True)),
             "gamma < 1",
@@ -125,11 +127,12 @@ def test_resume_after_crash_equals_uninterrupted_for_ours(
     assert [p.name for p in (tmp_path / "crash").glob("demos-*.h5")] == ["demos-pcp-5x5-400-seed0.h5"]
 
 
-def test_absorbing_run_with_a_gradient_penalty_resumes_exactly_and_old_configs_load_without_the_switches(
+def test_absorbing_run_with_penalty_and_replay_resumes_exactly_and_old_configs_load_without_the_switches(
     tmp_path: Path, killed_at: Callable[[int], Any]
 ) -> None:
-    # The penalty's interpolation weights come from the checkpointed discriminator-data generator.
-    im = dataclasses.replace(OURS.imitation, absorbing=True, bc="none", grad_penalty=10.0)
+    # The penalty's interpolation weights come from the checkpointed discriminator-data generator, the
+    # replayed rollouts from the checkpoint itself.
+    im = dataclasses.replace(OURS.imitation, absorbing=True, bc="none", grad_penalty=10.0, disc_replay=2)
     cfg = dataclasses.replace(OURS, env="pp-5x5", iterations=3, imitation=im)
     full = run_mod.train(cfg, run_dir=tmp_path / "full")
     with killed_at(3):
@@ -139,11 +142,11 @@ def test_absorbing_run_with_a_gradient_penalty_resumes_exactly_and_old_configs_l
     assert a == _values(run_mod.MetricsFile.read(tmp_path / "crash" / "metrics.csv"))
     assert {"absorbing_logit", "absorbing_share_policy", "absorbing_share_expert", "disc_grad_penalty"} <= set(a[0])
     assert 0 < float(a[0]["absorbing_share_expert"]) < 0.2 and full["iterations"] == 3
-    # config.json files written before the switches existed have no "absorbing" or "grad_penalty" key: off.
+    # config.json files written before the switches existed have none of their keys: they mean off.
     data = to_dict(resolve(OURS))
-    del data["imitation"]["absorbing"], data["imitation"]["grad_penalty"]
+    del data["imitation"]["absorbing"], data["imitation"]["grad_penalty"], data["imitation"]["disc_replay"]
     old = from_dict(TrainConfig, data).imitation
-    assert old.absorbing is False and old.grad_penalty == 0.0
+    assert old.absorbing is False and old.grad_penalty == 0.0 and old.disc_replay == 1
 
 
 def test_pretrain_changes_the_policy_before_iteration_one(tmp_path: Path) -> None:

@@ -146,15 +146,19 @@ class Imitation:
         rec_reduction: str = "mean",
         compile: bool = False,
         device: str = "cpu",
+        disc_replay: int = 1,
     ) -> None:
         """``expert`` samples demo transitions (None only for an untrained discriminator); ``generator`` shuffles
         the rollout's transitions; ``rec_weight`` λ1 needs ``reverse``; ``bc_weight`` λ2 > 0 needs ``bc``;
         ``absorbing`` turns on absorbing
         states, ``expert_absorbing_share`` being the demos' share of absorbing transitions (``absorbing_share``);
         ``disc_steps`` discriminator steps per iteration (None: ``rollout_steps // disc_batch``); ``compile``,
-        ``device``: the discriminator steps as one compiled program and where it runs (``DiscriminatorProgram``)."""
+        ``device``: the discriminator steps as one compiled program and where it runs (``DiscriminatorProgram``);
+        ``disc_replay``: rollouts the discriminator's policy side draws from (the fresh one and those before it)."""
         if disc_steps is not None and disc_steps < 1:
             raise TeamGailError(f"disc_steps must be a positive integer, got {disc_steps}.")
+        if disc_replay < 1:
+            raise TeamGailError(f"disc_replay must be a positive integer, got {disc_replay}.")
         if trainer.optimizer is not None and expert is None:
             raise TeamGailError("a trained discriminator needs demonstrations (an expert sampler).")
         if rec_weight < 0 or bc_weight < 0:
@@ -168,6 +172,10 @@ class Imitation:
         self.bc, self.bc_weight, self.disc_batch, self.disc_steps = bc, bc_weight, disc_batch, disc_steps
         self.absorbing, self.expert_absorbing_share = absorbing, expert_absorbing_share
         self.compile, self.device = compile, device
+        self.disc_replay = disc_replay
+        self.replay: list[tuple[dict[str, Tensor], Tensor]] = []
+        """The last ``disc_replay`` rollouts' (obs {class: [T, E, N_c, O_c]}, actions [T, E, N]), oldest first (empty
+        when ``disc_replay`` is 1: the fresh rollout alone needs no keeping)."""
         self._disc_program: DiscriminatorProgram | None = None
         """Built at the first discriminator step when compiled or off the CPU (the lazy compile happens there)."""
         terms = AuxTerms(reverse, rec_weight, bc, bc_weight, rec_reduction)
@@ -184,7 +192,7 @@ class Imitation:
     def fit_reward(self, buf: RolloutBuffer) -> dict[str, float]:
         """``disc_steps`` (default ``num_steps // disc_batch``: each transition once) discriminator steps on the
         rollout and the demos."""
-        policy_side = rollout_sampler(buf, self.generator)
+        policy_side = self._policy_side(buf)
         steps = self.disc_steps or steps_per_rollout(buf.num_steps, self.disc_batch)
         if not runs_functional(self.compile, self.device) or self.trainer.optimizer is None:
             stats = self.trainer.train(policy_side, self.expert, steps, self.disc_batch)
@@ -196,6 +204,16 @@ class Imitation:
         if self.absorbing is not None:
             stats |= self.absorbing.fit(self.expert_absorbing_share, absorbing_share(buf.terminated), steps)
         return stats
+
+    def _policy_side(self, buf: RolloutBuffer) -> TransitionSampler:
+        """The discriminator's policy transitions: the fresh rollout's, or with ``disc_replay`` R > 1 those of the
+        last R rollouts pooled (off-policy, as DAC's replay buffer; not in the thesis, whose discriminator sees
+        the fresh rollout only, Algorithm 1)."""
+        if self.disc_replay == 1:
+            return rollout_sampler(buf, self.generator)
+        self.replay = [*self.replay, (buf.obs, buf.actions)][-self.disc_replay :]
+        obs = {k: torch.cat([o[k].flatten(0, 1) for o, _ in self.replay]) for k in buf.obs}
+        return TransitionSampler(obs, torch.cat([a.flatten(0, 1) for _, a in self.replay]), self.generator)
 
     def hooks(self) -> Hooks:
         """Keyword arguments for ``train_iteration`` (``extra_loss`` None when λ1 = λ2 = 0)."""
@@ -212,6 +230,7 @@ class Imitation:
             "bc": None if self.bc is None else self.bc.state_dict(),
             "generator": self.generator.get_state(),
             "absorbing": None if self.absorbing is None else self.absorbing.extra_state(),
+            "replay": [{"obs": o, "actions": a} for o, a in self.replay],
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -235,3 +254,10 @@ class Imitation:
             raise TeamGailError(f"the saved imitation state {'lacks' if saved is None else 'has'} absorbing states.")
         if self.absorbing is not None and saved is not None:
             self.absorbing.load_extra_state(saved)
+        replay = state.get("replay", [])  # absent in checkpoints written before the replay existed
+        if len(replay) > (0 if self.disc_replay == 1 else self.disc_replay):
+            raise TeamGailError(f"the saved imitation state keeps {len(replay)} rollouts, this run {self.disc_replay}.")
+        classes = {c.name for c in self.policy.spec.classes}
+        if any(set(r["obs"]) != classes or r["actions"].dtype != torch.long for r in replay):
+            raise TeamGailError("the saved replay rollouts are not of this run's team.")
+        self.replay = [(dict(r["obs"]), r["actions"]) for r in replay]

@@ -155,6 +155,7 @@ def build_imitation(
         # The thesis' reading (§4.4): one discriminator step with each PPO minibatch.
         disc_steps=cfg.ppo.epochs * minibatches_per_epoch(cfg.ppo) if im.disc_schedule == "minibatch" else None,
         rec_reduction=im.reconstruction_reduction,
+        disc_replay=im.disc_replay,
         compile=cfg.compile,
         device=learner.device,
     )

@@ -83,6 +83,9 @@ class ImitationConfig:
     """Width of the discriminator's 2-layer MLP."""
     disc_batch: int = 128
     """Policy and expert transitions per discriminator step."""
+    disc_replay: int = 1
+    """Rollouts the discriminator's policy side draws from: the fresh one and the ones before it, pooled
+    (off-policy, as DAC's replay buffer). 1, the thesis': the fresh rollout only."""
     disc_schedule: Literal["rollout", "minibatch"] = "rollout"
     """Discriminator steps per iteration: rollout = rollout_steps // disc_batch, each rollout transition once (the
     reference code's schedule, 32 easy); minibatch = one per PPO minibatch, epochs × minibatches per epoch (192
@@ -289,10 +292,12 @@ def validate(cfg: TrainConfig) -> None:
             )
         names = " or ".join(repr(m) for m in methods_with_channel(cfg.comm_channel))
         raise TeamGailError(f"comm_channel {cfg.comm_channel!r} is only available with method {names}.")
-    if cfg.imitation.grad_penalty > 0 and not spec.trains_discriminator:
-        raise TeamGailError(
-            f"imitation.grad_penalty regularises a trained discriminator; method {cfg.method!r} has none."
-        )
+    im = cfg.imitation
+    for name, on in (("grad_penalty", im.grad_penalty > 0), ("disc_replay", im.disc_replay != 1)):
+        if on and not spec.trains_discriminator:
+            raise TeamGailError(
+                f"imitation.{name} shapes how a discriminator trains; method {cfg.method!r} trains none."
+            )
     if spec.reward == "env" and cfg.imitation.absorbing:
         raise TeamGailError("imitation.absorbing shapes a discriminator's reward; method 'rl' uses the env's reward.")
     if cfg.imitation.absorbing and not cfg.ppo.gamma < 1:
@@ -315,7 +320,15 @@ def _validate_imitation(cfg: TrainConfig) -> None:
         value = getattr(im, name)
         if value is not None and (not math.isfinite(value) or value < 0 or (name.endswith("_lr") and value == 0)):
             raise TeamGailError(f"imitation.{name} must be a finite number ≥ 0 (lr > 0), got {value}.")
-    for name in ("disc_hidden", "disc_batch", "reverse_hidden", "bc_segments", "pretrain_epochs", "demo_steps"):
+    for name in (
+        "disc_hidden",
+        "disc_batch",
+        "disc_replay",
+        "reverse_hidden",
+        "bc_segments",
+        "pretrain_epochs",
+        "demo_steps",
+    ):
         value = getattr(im, name)
         if value is not None and value < 1:
             raise TeamGailError(f"imitation.{name} must be a positive integer, got {value}.")
