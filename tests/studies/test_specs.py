@@ -58,7 +58,7 @@ SEEDS = {
         ("disc_schedule_5x5", 6),
         ("disc_schedule_biased", 6),
         ("control_fc5", 5),
-        ("unbiased_regularisers", 12),
+        ("unbiased_regularisers", 18),
         ("disc_schedule_1e3", 6),
         ("reconstruction_sum", 6),
         ("lfd_central", 6),
