@@ -138,3 +138,13 @@ def test_the_functional_program_takes_the_same_penalised_steps(kind: str, monkey
         assert got[key] == pytest.approx(want[key], rel=1e-4, abs=1e-6), key
     for p, q in zip(disc.parameters(), eager.disc.parameters()):
         torch.testing.assert_close(p, q, rtol=1e-4, atol=1e-6)
+
+
+@pytest.mark.parametrize("kind", TRAINED_KINDS)
+def test_logits_of_rollout_shaped_batches_equal_those_of_the_flat_batch(kind: str) -> None:
+    # Rewards score whole rollouts [T, E, ...] at once (imitation_reward): the row logits join along the agents.
+    spec, gen = hetero_spec(), torch.Generator().manual_seed(15)
+    disc = make_discriminator(kind, spec, 16, torch.Generator().manual_seed(16))
+    obs, actions = random_obs(spec, (3, 4), gen), random_actions(spec, (3, 4), gen)
+    flat = disc({k: v.flatten(0, 1) for k, v in obs.items()}, actions.flatten(0, 1))
+    torch.testing.assert_close(disc(obs, actions), flat.reshape(3, 4, spec.n_agents))
