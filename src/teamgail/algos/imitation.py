@@ -96,7 +96,7 @@ class DiscriminatorProgram:
         assert trainer.optimizer is not None, "an untrained discriminator takes no steps"
         # The members of a population have one discriminator each: those of one structure share one program.
         disc = trainer.disc
-        loss = trainer.loss
+        loss = trainer.loss  # λ_GP is part of the program: steps with other weights compile their own
         share = ("discriminator", type(disc).__name__, repr(disc), repr(disc.spec), _buffers(disc), loss.grad_penalty)
         self.program = PopulationStep(
             [loss], [trainer.optimizer], math.inf, compile=compile, device=device, share=(*share, device)

@@ -293,7 +293,7 @@ def validate(cfg: TrainConfig) -> None:
         names = " or ".join(repr(m) for m in methods_with_channel(cfg.comm_channel))
         raise TeamGailError(f"comm_channel {cfg.comm_channel!r} is only available with method {names}.")
     im = cfg.imitation
-    for name, on in (("grad_penalty", im.grad_penalty > 0), ("disc_replay", im.disc_replay != 1)):
+    for name, on in (("grad_penalty", im.grad_penalty != 0), ("disc_replay", im.disc_replay != 1)):
         if on and not spec.trains_discriminator:
             raise TeamGailError(
                 f"imitation.{name} shapes how a discriminator trains; method {cfg.method!r} trains none."

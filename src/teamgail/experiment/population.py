@@ -44,10 +44,8 @@ INDEX = "population.json"
 FREE = {"seed", "ppo.lr", "ppo.gamma", "ppo.gae_lambda", "imitation.disc_lr", "imitation.demo_seed", "demos"}
 FREE |= {"imitation.pretrain_lr", "imitation.reward", "imitation.bc_weight", "imitation.reconstruction"}
 FREE |= {"imitation.discriminator", "imitation.disc_hidden", "imitation.absorbing", "eval_greedy"}
-FREE |= {
-    "imitation.disc_schedule",
-    "imitation.grad_penalty",
-}  # the discriminator steps run per member, outside the batched step
+# The discriminator steps run per member, outside the batched step.
+FREE |= {"imitation.disc_schedule", "imitation.grad_penalty", "imitation.disc_replay"}
 
 
 def parse_seeds(text: str) -> list[int]:
