@@ -127,13 +127,15 @@ def test_resume_after_crash_equals_uninterrupted_for_ours(
     assert [p.name for p in (tmp_path / "crash").glob("demos-*.h5")] == ["demos-pcp-5x5-400-seed0.h5"]
 
 
-def test_absorbing_run_with_penalty_and_replay_resumes_exactly_and_old_configs_load_without_the_switches(
+def test_absorbing_run_with_penalty_replay_and_lr_decay_resumes_exactly_and_old_configs_load_without_the_switches(
     tmp_path: Path, killed_at: Callable[[int], Any]
 ) -> None:
     # The penalty's interpolation weights come from the checkpointed discriminator-data generator, the
-    # replayed rollouts from the checkpoint itself.
+    # replayed rollouts from the checkpoint itself, the decayed rate from the iteration count (the
+    # checkpoint's optimiser state carries the config's rate, not the last one set).
     im = dataclasses.replace(OURS.imitation, absorbing=True, bc="none", grad_penalty=10.0, disc_replay=2)
-    cfg = dataclasses.replace(OURS, env="pp-5x5", iterations=3, imitation=im)
+    ppo = dataclasses.replace(OURS.ppo, lr_schedule="linear")
+    cfg = dataclasses.replace(OURS, env="pp-5x5", iterations=3, imitation=im, ppo=ppo)
     full = run_mod.train(cfg, run_dir=tmp_path / "full")
     with killed_at(3):
         run_mod.train(cfg, run_dir=tmp_path / "crash")
@@ -142,11 +144,14 @@ def test_absorbing_run_with_penalty_and_replay_resumes_exactly_and_old_configs_l
     assert a == _values(run_mod.MetricsFile.read(tmp_path / "crash" / "metrics.csv"))
     assert {"absorbing_logit", "absorbing_share_policy", "absorbing_share_expert", "disc_grad_penalty"} <= set(a[0])
     assert 0 < float(a[0]["absorbing_share_expert"]) < 0.2 and full["iterations"] == 3
+    assert [float(r["lr"]) for r in a] == pytest.approx([ppo.lr, ppo.lr * 2 / 3, ppo.lr / 3])
     # config.json files written before the switches existed have none of their keys: they mean off.
     data = to_dict(resolve(OURS))
     del data["imitation"]["absorbing"], data["imitation"]["grad_penalty"], data["imitation"]["disc_replay"]
-    old = from_dict(TrainConfig, data).imitation
-    assert old.absorbing is False and old.grad_penalty == 0.0 and old.disc_replay == 1
+    del data["ppo"]["lr_schedule"]
+    old = from_dict(TrainConfig, data)
+    assert old.imitation.absorbing is False and old.imitation.grad_penalty == 0.0 and old.imitation.disc_replay == 1
+    assert old.ppo.lr_schedule == "constant"
 
 
 def test_pretrain_changes_the_policy_before_iteration_one(tmp_path: Path) -> None:

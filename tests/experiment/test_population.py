@@ -68,12 +68,13 @@ def test_each_member_equals_its_single_run_for_seeds_and_a_per_member_rate(
         TINY,
         dataclasses.replace(TINY, seed=1),
         dataclasses.replace(TINY, seed=1, ppo=dataclasses.replace(TINY.ppo, lr=3e-3)),
+        dataclasses.replace(TINY, seed=1, ppo=dataclasses.replace(TINY.ppo, lr_schedule="linear")),
     ]
-    names = ["seed-0", "seed-1", "seed-1-lr3e-3"]
+    names = ["seed-0", "seed-1", "seed-1-lr3e-3", "seed-1-linear"]
     summaries = pop.train_population(
         [dataclasses.replace(m, compile=population_tiny.compile) for m in members], tmp_path / "pop", names=names
     )
-    assert [s["seed"] for s in summaries] == [0, 1, 1]
+    assert [s["seed"] for s in summaries] == [0, 1, 1, 1]
     assert json.loads((tmp_path / "pop" / pop.INDEX).read_text())["members"] == names
     monkeypatch.undo()
     for cfg, name in zip(members, names):
@@ -81,8 +82,11 @@ def test_each_member_equals_its_single_run_for_seeds_and_a_per_member_rate(
         member = tmp_path / "pop" / name
         assert {p.name for p in member.iterdir()} >= {"config.json", "metrics.csv", "summary.json", "checkpoint.pt"}
         _assert_same_run(member, tmp_path / "single" / name)
-    # The two seed-1 members differ only in their rate, and it shows.
-    assert _rows(tmp_path / "pop" / "seed-1")[-1] != _rows(tmp_path / "pop" / "seed-1-lr3e-3")[-1]
+    # The seed-1 members differ only in their rate or its schedule, and it shows.
+    last = {name: _rows(tmp_path / "pop" / name)[-1] for name in names}
+    assert last["seed-1"] != last["seed-1-lr3e-3"]
+    assert last["seed-1-linear"]["lr"] == pytest.approx(TINY.ppo.lr / 2) and "lr" not in last["seed-1"]
+    assert last["seed-1"]["policy_loss"] != last["seed-1-linear"]["policy_loss"]
 
 
 def test_a_killed_population_resumes_exactly_even_with_a_member_behind(tmp_path: Path) -> None:

@@ -21,6 +21,7 @@ SEEDS = {
     "termination_bias": FIVE,
     "claims_seeds": FIVE,
     "control_fc5": FIVE,
+    "truncation_fc10": {0},
 }
 """The specs whose seeds are not the thesis' three."""
 
@@ -62,6 +63,9 @@ SEEDS = {
         ("disc_schedule_1e3", 6),
         ("reconstruction_sum", 6),
         ("lfd_central", 6),
+        ("unbiased_levers", 12),
+        ("unbiased_lr_decay", 6),
+        ("truncation_fc10", 1),
     ],
 )
 def test_checked_in_specs_validate(tmp_path: Path, name: str, trials: int) -> None:

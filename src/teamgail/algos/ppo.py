@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any, Literal, Protocol
 
 import torch
 from torch import Tensor, nn
@@ -51,6 +51,9 @@ class PPOConfig:
     lr: float = 1e-3
     """Adam learning rate of policy + critic (+ any extra modules). Table 1 gives the range it was tuned over,
     [1e-4, 1e-3], not a value: 1e-3 is its upper end."""
+    lr_schedule: Literal["constant", "linear"] = "constant"
+    """constant (Table 1) or linear: iteration i of I (from 0) steps at lr·(1 − i/I), as PPO's own experiments
+    anneal it (beyond the thesis; ``scheduled_lr``)."""
     adam_eps: float = 1e-5
     """Adam ε."""
     max_grad_norm: float = 5.0
@@ -83,6 +86,13 @@ class PPOConfig:
             raise TeamGailError("PPOConfig needs gamma and gae_lambda in [0, 1] and clip in (0, 1).")
         if self.target_kl is not None and not (self.target_kl > 0 and math.isfinite(self.target_kl)):
             raise TeamGailError(f"PPOConfig.target_kl must be positive and finite (or None), got {self.target_kl}.")
+
+
+def scheduled_lr(cfg: PPOConfig, done: int, horizon: int) -> float:
+    """The policy rate of the iteration after ``done`` of ``horizon`` planned ones under ``cfg.lr_schedule``."""
+    if cfg.lr_schedule == "constant":
+        return cfg.lr
+    return cfg.lr * max(0.0, 1.0 - done / horizon)
 
 
 class ExtraLoss(Protocol):

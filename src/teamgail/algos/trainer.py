@@ -14,7 +14,7 @@ from torch import Tensor, nn
 
 from teamgail.algos.compile import check_compiler
 from teamgail.algos.normalize import ReturnNormalizer
-from teamgail.algos.ppo import ExtraLoss, PPOConfig, PPOObjective, ppo_update
+from teamgail.algos.ppo import ExtraLoss, PPOConfig, PPOObjective, ppo_update, scheduled_lr
 from teamgail.algos.rollout import RolloutBuffer, RolloutCarry, collect_rollout, rollout_length, start_carry
 from teamgail.algos.step import PopulationStep
 from teamgail.envs.base import BatchedEnv
@@ -58,6 +58,8 @@ class Learner:
     """``torch.compile`` the minibatch step (how the run executes, not what it computes; not checkpointed)."""
     device: str = "cpu"
     """Where the minibatch steps run (``cuda``: on the accelerator; the modules stay on the CPU; not checkpointed)."""
+    horizon: int | None = None
+    """Iterations planned (the run's budget), which a non-constant ``cfg.lr_schedule`` decays over."""
     _alone: dict[int, Population] = field(default_factory=dict, repr=False)
     """The population of this learner alone, per extra-loss object (by id), built on first use (not state)."""
 
@@ -164,6 +166,7 @@ class Population:
         collected = [_collect(m.learner, m.hooks) for m in self.members]
         t_collect = time.perf_counter()
         learners = [m.learner for m in self.members]
+        rates = [_schedule_rate(lrn) for lrn in learners]
         ppo_stats = ppo_update(
             self.step,
             self.objectives,
@@ -173,7 +176,7 @@ class Population:
         )
         t_end = time.perf_counter()
         out = []
-        for lrn, (buf, _, hook_stats, t_hooks), stats in zip(learners, collected, ppo_stats):
+        for lrn, (buf, _, hook_stats, t_hooks), stats, rate in zip(learners, collected, ppo_stats, rates):
             lrn.iteration += 1
             lrn.env_steps += buf.num_steps
             lengths = buf.episode_length
@@ -188,6 +191,7 @@ class Population:
                     "reward_std": float(lrn.normalizer.std),
                     **hook_stats,
                     **stats,
+                    **rate,
                     # Per member: its own collection, its share of the batched update, and its discriminator work.
                     "time_collect": (t_collect - t0) / len(learners) - t_hooks,
                     "time_update": (t_end - t_collect) / len(learners) + t_hooks,
@@ -195,6 +199,19 @@ class Population:
                 }
             )
         return out
+
+
+def _schedule_rate(learner: Learner) -> dict[str, float]:
+    """Set the learner's policy rate for its next iteration under ``cfg.lr_schedule`` (a constant one is left as
+    the optimiser holds it); the rate as a stat, or none for a constant schedule (its metrics stay as they were)."""
+    cfg = learner.cfg
+    if cfg.lr_schedule == "constant":
+        return {}
+    assert learner.horizon is not None, "make_learner checks a decaying schedule has a horizon"
+    rate = scheduled_lr(cfg, learner.iteration, learner.horizon)
+    # step.py reads each member's rate from its param_groups at every call: no recompile, eager or compiled.
+    learner.optimizer.param_groups[0]["lr"] = rate
+    return {"lr": rate}
 
 
 def make_learner(
@@ -206,10 +223,14 @@ def make_learner(
     extra_modules: Sequence[nn.Module] = (),
     compile: bool = False,
     device: str = "cpu",
+    horizon: int | None = None,
 ) -> Learner:
     """One Adam over policy + critic + ``extra_modules``; seeded env and sampler; ``compile``: compiled steps;
-    ``device``: where the steps run (a torch device the caller has checked, e.g. ``experiment.device``)."""
+    ``device``: where the steps run (a torch device the caller has checked, e.g. ``experiment.device``);
+    ``horizon``: the iterations planned, which a decaying ``cfg.lr_schedule`` needs."""
     rollout_length(cfg.rollout_steps, env.num_envs, cfg.segment_length)  # fail early on a bad shape
+    if cfg.lr_schedule != "constant" and (horizon is None or horizon < 1):
+        raise TeamGailError(f"a {cfg.lr_schedule} lr schedule needs the run's planned iterations, got {horizon}.")
     # Unique parameters in a fixed order (a module shared by two roles is optimised once).
     params = list({id(p): p for m in (policy, critic, *extra_modules) for p in m.parameters()}.values())
     # fused Adam: one kernel per tensor; ~2.5x faster than foreach for these small CPU models (measured).
@@ -220,7 +241,18 @@ def make_learner(
     if compile:
         check_compiler()  # fail before the run starts, not at the first update
     return Learner(
-        env, policy, critic, cfg, params, optimizer, normalizer, carry, generator, compile=compile, device=device
+        env,
+        policy,
+        critic,
+        cfg,
+        params,
+        optimizer,
+        normalizer,
+        carry,
+        generator,
+        compile=compile,
+        device=device,
+        horizon=horizon,
     )
 
 

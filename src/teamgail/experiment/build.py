@@ -106,7 +106,15 @@ def _learner_and_reverse(cfg: TrainConfig) -> tuple[Learner, nn.Module | None]:
     # The reverse model joins the one Adam (DESIGN "Losses"); the reference never optimised it without BC.
     extra = () if reverse is None else (reverse,)
     learner = make_learner(
-        env, policy, critic, cfg.ppo, cfg.seed, extra_modules=extra, compile=cfg.compile, device=device
+        env,
+        policy,
+        critic,
+        cfg.ppo,
+        cfg.seed,
+        extra_modules=extra,
+        compile=cfg.compile,
+        device=device,
+        horizon=cfg.iterations,
     )
     return learner, reverse
 

@@ -46,6 +46,8 @@ FREE |= {"imitation.pretrain_lr", "imitation.reward", "imitation.bc_weight", "im
 FREE |= {"imitation.discriminator", "imitation.disc_hidden", "imitation.absorbing", "eval_greedy"}
 # The discriminator steps run per member, outside the batched step.
 FREE |= {"imitation.disc_schedule", "imitation.grad_penalty", "imitation.disc_replay"}
+# Each member's rate is set in its own optimiser before every iteration (algos/trainer.py).
+FREE |= {"ppo.lr_schedule"}
 
 
 def parse_seeds(text: str) -> list[int]:
