@@ -40,6 +40,7 @@ TARGETS: tuple[Target, ...] = (
             "algos/test_ppo_update_math.py",
             "algos/test_fidelity_options.py",
             "algos/test_target_kl.py",
+            "algos/test_lr_schedule.py",
         ),
         exclude=("PPOConfig.__post_init__", "ExtraLoss"),  # argument checks and a Protocol: no maths
     ),
