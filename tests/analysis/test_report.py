@@ -33,7 +33,9 @@ def test_similar_can_be_refuted_but_never_shown_by_overlap() -> None:
         verdict([_arm(1, 2), _arm(3, 4)], "higher")
 
 
-def _run(root: Path, rel: str, seed: int, evals: list[float], final: float | None = None, done: bool = True) -> Path:
+def _run(
+    root: Path, rel: str, seed: int, evals: list[float], final: float | None = None, done: bool = True, success=1.0
+) -> Path:
     """A run directory with the files the report reads: config, metrics (evaluations), summary, final eval."""
     d = root / rel
     d.mkdir(parents=True)
@@ -45,7 +47,8 @@ def _run(root: Path, rel: str, seed: int, evals: list[float], final: float | Non
     if done:
         (d / "summary.json").write_text(json.dumps({"final_eval_mean_steps": evals[-1], "env_steps": 400}))
     if final is not None:
-        (d / "final-eval-1000.json").write_text(json.dumps({"mean_steps": final, "episodes": 1000}))
+        record = {"mean_steps": final, "episodes": 1000, "success_rate": success}
+        (d / "final-eval-1000.json").write_text(json.dumps(record))
     return d
 
 
@@ -54,8 +57,8 @@ def _results(tmp_path: Path) -> Path:
     _run(res, "spec/a/env=pp-5x5/seed0", 0, [20.0, 12.0], final=11.0)
     _run(res, "spec/a/env=pp-5x5/seed1", 1, [18.0, 13.0])  # no cached final: its last logged evaluation
     _run(res, "spec/a/env=pp-5x5/seed2", 2, [19.0], done=False)  # unfinished: left out
-    _run(res, "spec/b/env=pp-5x5/seed0", 0, [30.0, 25.0], final=24.0)
-    _run(res, "spec/b/env=pp-5x5/seed1", 1, [31.0, 26.0], final=26.0)
+    _run(res, "spec/b/env=pp-5x5/seed0", 0, [30.0, 25.0], final=24.0, success=0.9)
+    _run(res, "spec/b/env=pp-5x5/seed1", 1, [31.0, 26.0], final=26.0, success=0.95)
     (res / "spec/b/env=pp-5x5/seed0/provenance.json").write_text(json.dumps({"git_commit": "0123456789abcdef"}))
     shared = res / "other/a/env=pp-5x5/seed0"
     shared.mkdir(parents=True)
@@ -74,6 +77,10 @@ def test_an_arm_reads_each_finished_runs_metric(tmp_path: Path) -> None:
     assert [r.value for r in make_arm(res, "a", "spec/a/env=pp-5x5/seed*", "eval_at_2").runs] == [20.0, 18.0]
     assert [r.value for r in make_arm(res, "b", "spec/b/env=pp-5x5/seed*", "eval_at_4").runs] == [25.0, 26.0]
     assert not make_arm(res, "a", "spec/a/env=pp-5x5/seed*", "eval_at_3").runs
+    # final_unfinished: the per cent of the 1,000 final episodes cut by the time limit; only re-evaluated runs
+    unfinished = make_arm(res, "b", "spec/b/env=pp-5x5/seed*", "final_unfinished").runs
+    assert [r.value for r in unfinished] == pytest.approx([10.0, 5.0]) and unfinished[0].episodes == 1000
+    assert [r.seed for r in make_arm(res, "a", "spec/a/env=pp-5x5/seed*", "final_unfinished").runs] == [0]
     assert make_arm(res, "s", "other/a/env=pp-5x5/seed*").runs[0].value == 11.0  # through shared.json
     codes = [r.code for r in make_arm(res, "b", "spec/b/env=pp-5x5/seed*").runs]
     assert codes == ["0123456789ab", "before provenance"]

@@ -39,7 +39,10 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-METRICS = ("final", "first_eval", "eval_mean")
+METRICS = ("final", "first_eval", "eval_mean", "final_unfinished")
+"""final: the final policy's steps per episode (1,000 episodes where re-evaluated, else its last logged
+evaluation); final_unfinished: the per cent of those 1,000 episodes the time limit cut short (re-evaluated
+runs only); first_eval, eval_mean: the first and the mean of the logged evaluations."""
 EXPECTS = ("lower", "similar")
 FINAL_EVAL_FILE = "final-eval-1000.json"
 N_BOOT = 10_000
@@ -157,6 +160,12 @@ def run_value(run_dir: Path, metric: str) -> RunValue | None:
             value, episodes = float(record["mean_steps"]), int(record["episodes"])
         else:
             value = float(summary["final_eval_mean_steps"])
+    elif metric == "final_unfinished":
+        cached = src / FINAL_EVAL_FILE
+        if not cached.is_file():
+            return None
+        record = json.loads(cached.read_text())
+        value, episodes = 100.0 * (1.0 - float(record["success_rate"])), int(record["episodes"])
     elif metric.startswith("eval_at_"):
         found = eval_at(src, int(metric.removeprefix("eval_at_")))
         if found is None:
