@@ -67,6 +67,7 @@ SEEDS = {
         ("unbiased_lr_decay", 6),
         ("truncation_fc10", 1),
         ("unbiased_segments", 6),
+        ("unbiased_history", 6),
     ],
 )
 def test_checked_in_specs_validate(tmp_path: Path, name: str, trials: int) -> None:

@@ -26,9 +26,10 @@ from teamgail.algos.minibatches import Minibatch
 from teamgail.algos.rollout import RolloutBuffer
 from teamgail.algos.step import PopulationStep, runs_functional, stack_members
 from teamgail.algos.trainer import Hooks
-from teamgail.data.samplers import DemoSegments, SegmentSampler, TransitionSampler, rollout_sampler
+from teamgail.data.samplers import DemoSegments, SegmentSampler, TransitionSampler
 from teamgail.discriminators import DiscriminatorTrainer, imitation_reward, steps_per_rollout
 from teamgail.discriminators.absorbing import AbsorbingState, absorbing_share
+from teamgail.discriminators.history import HistoryTail, with_history
 from teamgail.discriminators.rewards import RewardTransform, log_d
 from teamgail.errors import TeamGailError
 from teamgail.nn.policy import TeamPolicy
@@ -147,6 +148,7 @@ class Imitation:
         compile: bool = False,
         device: str = "cpu",
         disc_replay: int = 1,
+        history: int = 1,
     ) -> None:
         """``expert`` samples demo transitions (None only for an untrained discriminator); ``generator`` shuffles
         the rollout's transitions; ``rec_weight`` λ1 needs ``reverse``; ``bc_weight`` λ2 > 0 needs ``bc``;
@@ -154,11 +156,14 @@ class Imitation:
         states, ``expert_absorbing_share`` being the demos' share of absorbing transitions (``absorbing_share``);
         ``disc_steps`` discriminator steps per iteration (None: ``rollout_steps // disc_batch``); ``compile``,
         ``device``: the discriminator steps as one compiled program and where it runs (``DiscriminatorProgram``);
-        ``disc_replay``: rollouts the discriminator's policy side draws from (the fresh one and those before it)."""
+        ``disc_replay``: rollouts the discriminator's policy side draws from (the fresh one and those before it);
+        ``history``: steps each discriminator observation spans (discriminators/history.py; 1: the step alone)."""
         if disc_steps is not None and disc_steps < 1:
             raise TeamGailError(f"disc_steps must be a positive integer, got {disc_steps}.")
         if disc_replay < 1:
             raise TeamGailError(f"disc_replay must be a positive integer, got {disc_replay}.")
+        if history < 1:
+            raise TeamGailError(f"the discriminator's history must be a positive number of steps, got {history}.")
         if trainer.optimizer is not None and expert is None:
             raise TeamGailError("a trained discriminator needs demonstrations (an expert sampler).")
         if rec_weight < 0 or bc_weight < 0:
@@ -172,7 +177,11 @@ class Imitation:
         self.bc, self.bc_weight, self.disc_batch, self.disc_steps = bc, bc_weight, disc_batch, disc_steps
         self.absorbing, self.expert_absorbing_share = absorbing, expert_absorbing_share
         self.compile, self.device = compile, device
-        self.disc_replay = disc_replay
+        self.disc_replay, self.history = disc_replay, history
+        self.tail: HistoryTail | None = None
+        """The last ``history`` − 1 steps of the latest rollout, which the next one's first steps look back on."""
+        self._view: tuple[RolloutBuffer, dict[str, Tensor]] | None = None
+        """The latest rollout and its observations as the discriminator sees them (computed once per rollout)."""
         self.replay: list[tuple[dict[str, Tensor], Tensor]] = []
         """The last ``disc_replay`` rollouts' (obs {class: [T, E, N_c, O_c]}, actions [T, E, N]), oldest first (empty
         when ``disc_replay`` is 1: the fresh rollout alone needs no keeping)."""
@@ -184,10 +193,21 @@ class Imitation:
 
     def reward_fn(self, buf: RolloutBuffer) -> Tensor:
         """Per-agent rewards [T, E, N] of the rollout from the current discriminator's logits (no grad)."""
-        rewards = imitation_reward(self.trainer.disc, buf.obs, buf.actions, self.transform)
+        rewards = imitation_reward(self.trainer.disc, self.disc_obs(buf), buf.actions, self.transform)
         if self.absorbing is not None:  # the reward of s_a for ever after each terminated step (DAC)
             rewards = self.absorbing.add_to(rewards, buf.terminated, self.transform)
         return rewards
+
+    def disc_obs(self, buf: RolloutBuffer) -> dict[str, Tensor]:
+        """The rollout's observations {class: [T, E, N_c, O'_c]} as the discriminator sees them: ``buf.obs`` itself, or
+        with ``history`` k > 1 each joined by its k − 1 before (``with_history``; the tail moves on once per rollout,
+        however many times the rollout is asked for)."""
+        if self.history == 1:
+            return buf.obs
+        if self._view is None or self._view[0] is not buf:
+            obs, self.tail = with_history(self.policy.spec, self.history, buf.obs, buf.actions, buf.starts, self.tail)
+            self._view = (buf, obs)
+        return self._view[1]
 
     def fit_reward(self, buf: RolloutBuffer) -> dict[str, float]:
         """``disc_steps`` (default ``num_steps // disc_batch``: each transition once) discriminator steps on the
@@ -210,8 +230,8 @@ class Imitation:
         last R rollouts pooled (off-policy, as DAC's replay buffer; not in the thesis, whose discriminator sees
         the fresh rollout only, Algorithm 1)."""
         if self.disc_replay == 1:
-            return rollout_sampler(buf, self.generator)
-        self.replay = [*self.replay, (buf.obs, buf.actions)][-self.disc_replay :]
+            return TransitionSampler(self.disc_obs(buf), buf.actions, self.generator)
+        self.replay = [*self.replay, (self.disc_obs(buf), buf.actions)][-self.disc_replay :]
         obs = {k: torch.cat([o[k].flatten(0, 1) for o, _ in self.replay]) for k in buf.obs}
         return TransitionSampler(obs, torch.cat([a.flatten(0, 1) for _, a in self.replay]), self.generator)
 
@@ -231,6 +251,7 @@ class Imitation:
             "generator": self.generator.get_state(),
             "absorbing": None if self.absorbing is None else self.absorbing.extra_state(),
             "replay": [{"obs": o, "actions": a} for o, a in self.replay],
+            "history_tail": None if self.tail is None else self.tail._asdict(),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -261,3 +282,8 @@ class Imitation:
         if any(set(r["obs"]) != classes or r["actions"].dtype != torch.long for r in replay):
             raise TeamGailError("the saved replay rollouts are not of this run's team.")
         self.replay = [(dict(r["obs"]), r["actions"]) for r in replay]
+        tail = state.get("history_tail")  # absent in checkpoints written before the history existed
+        if tail is not None and (int(tail["actions"].shape[0]) != self.history - 1 or set(tail["obs"]) != classes):
+            raise TeamGailError(f"the saved discriminator history is not of this run's team and {self.history} steps.")
+        self.tail = None if tail is None else HistoryTail(dict(tail["obs"]), tail["actions"], tail["starts"])
+        self._view = None

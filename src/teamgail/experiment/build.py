@@ -10,9 +10,10 @@ from teamgail.algos.imitation import Imitation
 from teamgail.algos.ppo import minibatches_per_epoch
 from teamgail.algos.trainer import Hooks, Learner, make_learner
 from teamgail.data.dataset import Demonstrations
-from teamgail.data.samplers import demo_sampler, segment_sampler
+from teamgail.data.samplers import TransitionSampler, demo_sampler, segment_sampler
 from teamgail.discriminators import DiscriminatorTrainer, make_discriminator, make_reward_fn
 from teamgail.discriminators.absorbing import AbsorbingState, absorbing_share
+from teamgail.discriminators.history import demo_history, history_spec
 from teamgail.envs.base import BatchedEnv
 from teamgail.envs.comm import VOCAB, comm_spec, with_discrete_comm
 from teamgail.envs.registry import make_env
@@ -133,11 +134,19 @@ def build_imitation(
     else:
         assert im.discriminator is not None and im.disc_lr is not None, "resolve() the config first"
         kind, lr = (im.discriminator if method.trains_discriminator else "control"), im.disc_lr
-    disc = make_discriminator(kind, spec, im.disc_hidden, stream_generator(cfg.seed, "disc_init"))
+    # With a history the discriminator reads k steps per agent (its own, grown observation spec).
+    disc_spec = spec if im.disc_history == 1 else history_spec(spec, im.disc_history)
+    disc = make_discriminator(kind, disc_spec, im.disc_hidden, stream_generator(cfg.seed, "disc_init"))
     data_gen = stream_generator(cfg.seed, "disc_data")
     trainer = DiscriminatorTrainer(disc, lr, im.grad_penalty, data_gen)
     gail = cfg.uses_demos and method.reward == "discriminator"
-    expert = demo_sampler(demos, spec, stream_generator(cfg.seed, "expert")) if gail and demos is not None else None
+    expert = None
+    if gail and demos is not None:
+        expert_gen = stream_generator(cfg.seed, "expert")
+        if im.disc_history == 1:
+            expert = demo_sampler(demos, spec, expert_gen)
+        else:
+            expert = TransitionSampler(*demo_history(demos, spec, im.disc_history), expert_gen)
     bc = None
     if cfg.uses_demos and im.bc != "none":
         assert demos is not None and cfg.model.hidden is not None
@@ -164,6 +173,7 @@ def build_imitation(
         disc_steps=cfg.ppo.epochs * minibatches_per_epoch(cfg.ppo) if im.disc_schedule == "minibatch" else None,
         rec_reduction=im.reconstruction_reduction,
         disc_replay=im.disc_replay,
+        history=im.disc_history,
         compile=cfg.compile,
         device=learner.device,
     )

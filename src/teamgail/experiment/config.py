@@ -86,6 +86,10 @@ class ImitationConfig:
     disc_replay: int = 1
     """Rollouts the discriminator's policy side draws from: the fresh one and the ones before it, pooled
     (off-policy, as DAC's replay buffer). 1, the thesis': the fresh rollout only."""
+    disc_history: int = 1
+    """Steps each discriminator observation spans: k > 1 joins every agent's observation to its k − 1 before and
+    the actions taken there, zero before the episode's start (discriminators/history.py; not in the thesis,
+    whose discriminator judges one step). 1: the step alone."""
     disc_schedule: Literal["rollout", "minibatch"] = "rollout"
     """Discriminator steps per iteration: rollout = rollout_steps // disc_batch, each rollout transition once (the
     reference code's schedule, 32 easy); minibatch = one per PPO minibatch, epochs × minibatches per epoch (192
@@ -293,7 +297,8 @@ def validate(cfg: TrainConfig) -> None:
         names = " or ".join(repr(m) for m in methods_with_channel(cfg.comm_channel))
         raise TeamGailError(f"comm_channel {cfg.comm_channel!r} is only available with method {names}.")
     im = cfg.imitation
-    for name, on in (("grad_penalty", im.grad_penalty != 0), ("disc_replay", im.disc_replay != 1)):
+    shaping = (("grad_penalty", im.grad_penalty != 0), ("disc_replay", im.disc_replay != 1))
+    for name, on in (*shaping, ("disc_history", im.disc_history != 1)):
         if on and not spec.trains_discriminator:
             raise TeamGailError(
                 f"imitation.{name} shapes how a discriminator trains; method {cfg.method!r} trains none."
@@ -324,6 +329,7 @@ def _validate_imitation(cfg: TrainConfig) -> None:
         "disc_hidden",
         "disc_batch",
         "disc_replay",
+        "disc_history",
         "reverse_hidden",
         "bc_segments",
         "pretrain_epochs",

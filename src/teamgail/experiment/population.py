@@ -45,7 +45,7 @@ FREE = {"seed", "ppo.lr", "ppo.gamma", "ppo.gae_lambda", "imitation.disc_lr", "i
 FREE |= {"imitation.pretrain_lr", "imitation.reward", "imitation.bc_weight", "imitation.reconstruction"}
 FREE |= {"imitation.discriminator", "imitation.disc_hidden", "imitation.absorbing", "eval_greedy"}
 # The discriminator steps run per member, outside the batched step.
-FREE |= {"imitation.disc_schedule", "imitation.grad_penalty", "imitation.disc_replay"}
+FREE |= {"imitation.disc_schedule", "imitation.grad_penalty", "imitation.disc_replay", "imitation.disc_history"}
 # Each member's rate is set in its own optimiser before every iteration (algos/trainer.py).
 FREE |= {"ppo.lr_schedule"}
 
