@@ -63,6 +63,7 @@ def test_a_sequence_cut_in_two_with_its_tail_carried_equals_it_whole(cut: int) -
     spec, obs, actions, starts = _sequence(1)
     whole, _ = with_history(spec, 3, obs, actions, starts)
     head, tail = with_history(spec, 3, {n: o[:cut] for n, o in obs.items()}, actions[:cut], starts[:cut])
+    assert tail.actions.dtype == torch.long and tail.starts.dtype == torch.bool  # what a checkpoint keeps
     rest, _ = with_history(spec, 3, {n: o[cut:] for n, o in obs.items()}, actions[cut:], starts[cut:], tail)
     for name in whole:
         torch.testing.assert_close(torch.cat([head[name], rest[name]]), whole[name], rtol=0, atol=0)

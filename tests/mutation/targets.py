@@ -76,6 +76,8 @@ TARGETS: tuple[Target, ...] = (
     Target(
         "discriminators/absorbing.py", ("discriminators/test_absorbing.py", "discriminators/test_absorbing_math.py")
     ),
+    # The discriminator's history: each lag, its episode mask and the tail carried across rollouts.
+    Target("discriminators/history.py", ("discriminators/test_history.py",)),
     Target("nn/comm.py", ("nn/test_comm_math.py",)),
     Target("nn/policy.py", ("nn/test_gru.py", "nn/test_policy.py")),
     Target("nn/critic.py", ("nn/test_critic_math.py", "nn/test_critic.py")),
