@@ -22,6 +22,7 @@ SEEDS = {
     "claims_seeds": FIVE,
     "control_fc5": FIVE,
     "truncation_fc10": {0},
+    "unbiased_lr_decay": FIVE,
 }
 """The specs whose seeds are not the thesis' three."""
 
@@ -64,7 +65,7 @@ SEEDS = {
         ("reconstruction_sum", 6),
         ("lfd_central", 6),
         ("unbiased_levers", 12),
-        ("unbiased_lr_decay", 6),
+        ("unbiased_lr_decay", 10),
         ("truncation_fc10", 1),
         ("unbiased_segments", 6),
         ("unbiased_history", 6),
