@@ -3,16 +3,22 @@ episode start, the same however the sequence is cut, the demos' episodes, and th
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
 from disc_helpers import TRAINED_KINDS, hetero_spec, random_actions, random_obs
 
+from teamgail.algos.ppo import PPOConfig
 from teamgail.data.collect import collect_demonstrations
 from teamgail.discriminators import make_discriminator
 from teamgail.discriminators.history import demo_history, history_spec, with_history
 from teamgail.envs.registry import make_env
+from teamgail.errors import TeamGailError
+from teamgail.experiment.config import ImitationConfig, TrainConfig, resolve
+from teamgail.experiment.run import setup_run
 
 T, E = 7, 3
 
@@ -98,3 +104,25 @@ def test_the_demos_look_back_within_their_own_episodes_only() -> None:
     hot = np.eye(5)[demos.joint_actions()[inner - 1]]
     np.testing.assert_array_equal(seen[inner, :, 10:], hot)
     assert torch.equal(actions, torch.from_numpy(demos.joint_actions()))
+
+
+def test_a_saved_tail_of_another_length_or_team_is_refused(tmp_path: Path) -> None:
+    im = ImitationConfig(demo_steps=200, bc="none", disc_lr=1e-3, absorbing=True, disc_history=3)
+    cfg = resolve(TrainConfig(env="pp-5x5", method="ours", num_envs=4, ppo=PPOConfig(rollout_steps=32), imitation=im))
+    _, imitation = setup_run(cfg, tmp_path)
+    assert imitation is not None
+    spec = imitation.policy.spec
+    _, actions = random_obs(spec, (2, 4), torch.Generator()), random_actions(spec, (2, 4), torch.Generator())
+    good = {
+        "obs": {"predator": torch.zeros(2, 4, 3, 5)},
+        "actions": actions,
+        "starts": torch.zeros(2, 4, dtype=torch.bool),
+    }
+    state = imitation.state_dict()
+    imitation.load_state_dict({**state, "history_tail": good})
+    assert imitation.tail is not None and imitation.tail.actions.shape == (2, 4, 3)
+    short = {k: (v[:1] if k != "obs" else {"predator": v["predator"][:1]}) for k, v in good.items()}
+    wide = {**good, "obs": {"predator": torch.zeros(2, 4, 3, 6)}}
+    for bad in (short, wide, {**good, "starts": torch.zeros(2, 4)}):
+        with pytest.raises(TeamGailError, match="saved discriminator history"):
+            imitation.load_state_dict({**state, "history_tail": bad})

@@ -235,6 +235,15 @@ class Imitation:
         obs = {k: torch.cat([o[k].flatten(0, 1) for o, _ in self.replay]) for k in buf.obs}
         return TransitionSampler(obs, torch.cat([a.flatten(0, 1) for _, a in self.replay]), self.generator)
 
+    def _fits(self, tail: dict[str, Any]) -> bool:
+        """A saved history tail holds k − 1 steps of this team: obs [k-1, E, N_c, O_c], long actions, bool starts."""
+        spec, lag = self.policy.spec, self.history - 1
+        if set(tail["obs"]) != {c.name for c in spec.classes} or tail["actions"].dtype != torch.long:
+            return False
+        shapes = [tuple(tail["obs"][c.name].shape[:1] + tail["obs"][c.name].shape[2:]) for c in spec.classes]
+        ok = shapes == [(lag, c.count, c.obs_dim) for c in spec.classes] and tail["starts"].dtype == torch.bool
+        return ok and int(tail["actions"].shape[0]) == lag == int(tail["starts"].shape[0])
+
     def hooks(self) -> Hooks:
         """Keyword arguments for ``train_iteration`` (``extra_loss`` None when λ1 = λ2 = 0)."""
         return {"reward_fn": self.reward_fn, "fit_reward": self.fit_reward, "extra_loss": self.terms}
@@ -283,7 +292,7 @@ class Imitation:
             raise TeamGailError("the saved replay rollouts are not of this run's team.")
         self.replay = [(dict(r["obs"]), r["actions"]) for r in replay]
         tail = state.get("history_tail")  # absent in checkpoints written before the history existed
-        if tail is not None and (int(tail["actions"].shape[0]) != self.history - 1 or set(tail["obs"]) != classes):
+        if tail is not None and not self._fits(tail):
             raise TeamGailError(f"the saved discriminator history is not of this run's team and {self.history} steps.")
         self.tail = None if tail is None else HistoryTail(dict(tail["obs"]), tail["actions"], tail["starts"])
         self._view = None
