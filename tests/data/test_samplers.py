@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from teamgail.data.collect import collect_demonstrations
-from teamgail.data.samplers import SegmentSampler, TransitionSampler, demo_sampler, rollout_sampler, segment_sampler
+from teamgail.data.samplers import SegmentSampler, TransitionSampler, demo_sampler, segment_sampler
 from teamgail.errors import TeamGailError
 from teamgail.nn.policy import TeamPolicy
 from teamgail.spaces import AgentClass, TeamSpec
@@ -57,12 +57,12 @@ def test_transition_sampler_visits_each_transition_once_per_pass() -> None:
     assert len(set(b.obs["b"][:10, 0, 0].long().tolist())) == 10
 
 
-def test_rollout_sampler_flattens_time_and_copies() -> None:
+def test_a_rollout_shaped_pool_flattens_time_and_copies() -> None:
     spec = _spec()
     obs, actions = _pool(spec, 12)
     buf = type("Buf", (), {"obs": {k: v.reshape(4, 3, *v.shape[1:]) for k, v in obs.items()}})()
     buf.actions = actions.reshape(4, 3, -1)
-    b = rollout_sampler(buf, torch.Generator().manual_seed(1))(12)
+    b = TransitionSampler(buf.obs, buf.actions, torch.Generator().manual_seed(1))(12)
     idx = b.obs["a"][:, 0, 0].long()
     assert sorted(idx.tolist()) == list(range(12)) and torch.equal(b.actions, actions[idx])
     with pytest.raises(TeamGailError, match="empty"):

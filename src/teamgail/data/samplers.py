@@ -16,7 +16,7 @@ Both keep their full state (permutation, positions, carried hidden states, gener
 from __future__ import annotations
 
 import math
-from typing import Any, NamedTuple, Protocol
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -34,16 +34,6 @@ class TeamBatch(NamedTuple):
     """{class: [B, N_c, O_c]} observations the actions were taken on."""
     actions: Tensor
     """long [B, N] joint actions in canonical agent order."""
-
-
-class HasTransitions(Protocol):
-    """Anything holding team transitions with matching lead dims, e.g. a RolloutBuffer ([T, E])."""
-
-    @property
-    def obs(self) -> dict[str, Tensor]: ...
-
-    @property
-    def actions(self) -> Tensor: ...
 
 
 class TransitionSampler:
@@ -87,11 +77,6 @@ class TransitionSampler:
             raise TeamGailError(f"sampler state is for a pool of {state['perm'].numel()} transitions, not {self.size}.")
         self.perm, self.pos = state["perm"].clone(), int(state["pos"])
         self.generator.set_state(state["generator"])
-
-
-def rollout_sampler(buf: HasTransitions, generator: torch.Generator) -> TransitionSampler:
-    """The policy side of the discriminator: the transitions of a rollout (obs [T, E, N_c, O_c], actions [T, E, N])."""
-    return TransitionSampler(buf.obs, buf.actions, generator)
 
 
 def demo_tensors(demos: Demonstrations, spec: TeamSpec) -> tuple[dict[str, Tensor], Tensor]:

@@ -69,22 +69,21 @@ def with_history(
     ext_obs = {name: torch.cat([tail.obs[name], o]) for name, o in obs.items()}  # [lag + T, E, N_c, O_c]
     ext_actions = torch.cat([tail.actions, actions])
     ext_starts = torch.cat([tail.starts, starts])
-    onehots = one_hot_actions(spec, ext_actions, next(iter(obs.values())).dtype)  # {class: [lag + T, E, N_c, A_c]}
+    dtype = next(iter(obs.values())).dtype
+    onehots = one_hot_actions(spec, ext_actions, dtype)  # {class: [lag + T, E, N_c, A_c]}
     # Episode starts up to each step: lag j is in the same episode iff none lies in (t - j, t].
     count = torch.cumsum(ext_starts.long(), dim=0)
     parts: dict[str, list[Tensor]] = {name: [o] for name, o in obs.items()}
     for j in range(1, lag + 1):
         same = (count[lag:] - count[lag - j : lag - j + t_len]) == 0  # [T, E]
-        keep = same[..., None, None].to(onehots[spec.classes[0].name].dtype)
+        keep = same[..., None, None].to(dtype)
         for c in spec.classes:
             past_obs = ext_obs[c.name][lag - j : lag - j + t_len]
             past_act = onehots[c.name][lag - j : lag - j + t_len]
             parts[c.name] += [past_obs * keep, past_act * keep]
     out = {name: torch.cat(p, dim=-1) for name, p in parts.items()}
-    keep_from = lag + t_len - lag  # the last k - 1 steps (none for k = 1)
-    new_tail = HistoryTail(
-        {n: o[keep_from:] for n, o in ext_obs.items()}, ext_actions[keep_from:], ext_starts[keep_from:]
-    )
+    # The last k - 1 steps of the lag + T: indices T onwards.
+    new_tail = HistoryTail({n: o[t_len:] for n, o in ext_obs.items()}, ext_actions[t_len:], ext_starts[t_len:])
     return out, new_tail
 
 
