@@ -1,7 +1,8 @@
-"""Readings of the thesis text beside the reference code's: discriminator schedule, Eq. 3's reduction, truncation."""
+"""Readings of the thesis text beside the reference code's: D schedule, Eq. 3's reduction, truncation, reward std."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from types import SimpleNamespace
 
 import pytest
@@ -130,3 +131,19 @@ def test_truncation_is_bootstrapped_or_read_as_termination() -> None:
     torch.testing.assert_close(term[0][2], rewards[2] - values[2])
     torch.testing.assert_close(boot[0][2], rewards[2] + 0.9 * 5.0 - values[2])
     torch.testing.assert_close(term[0][[0, 1, 3]], boot[0][[0, 1, 3]])  # the other steps are unchanged
+
+
+@pytest.mark.parametrize("reward_std", ["pooled", "per-agent"])
+def test_the_reward_std_option_reaches_the_run_s_rewards(demos, reward_std: str) -> None:
+    from teamgail.algos.trainer import _collect
+
+    cfg = _cfg(disc_lr=1e-3)
+    cfg = replace(cfg, ppo=replace(cfg.ppo, reward_std=reward_std))
+    learner, imitation, _ = _rollout(cfg, demos)
+    hooks = {"reward_fn": imitation.reward_fn, "extra_loss": None, "fit_reward": None}
+    buf, rewards, _, _ = _collect(learner, hooks)  # type: ignore[arg-type]
+    raw = imitation.reward_fn(buf)
+    ratio = raw / rewards  # each agent's divisor: one for the team, or one per agent
+    per_agent = ratio.reshape(-1, ratio.shape[-1]).mean(0)
+    torch.testing.assert_close(per_agent, learner.normalizer.stds().float().expand_as(per_agent), rtol=1e-4, atol=0)
+    assert (per_agent.max() - per_agent.min() > 1e-3) == (reward_std == "per-agent")

@@ -1,11 +1,13 @@
-"""ReturnNormalizer against a naive computation: reset at episode ends, sample std, std 1 with < 2 samples."""
+"""ReturnNormalizer against a naive computation: reset at episode ends, sample std, std 1 below 2 samples, per agent."""
 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from teamgail.algos.normalize import ReturnNormalizer
+from teamgail.errors import TeamGailError
 
 
 def naive_returns(rewards: np.ndarray, dones: np.ndarray, gamma: float) -> np.ndarray:
@@ -59,3 +61,39 @@ def test_state_dict_round_trip() -> None:
     b.load_state_dict(a.state_dict())
     r, d = torch.from_numpy(rng.normal(size=(5, 2, 3))), torch.from_numpy(rng.random((5, 2)) < 0.3)
     torch.testing.assert_close(a(r, d), b(r, d), atol=0, rtol=0)
+
+
+def test_per_agent_scales_each_agent_by_its_own_returns_std() -> None:
+    rng = np.random.default_rng(2)
+    # Agents on very different scales: pooled, agent 1's std would swamp agent 0's.
+    rewards = rng.normal(size=(25, 3, 2)) * np.array([0.1, 10.0])
+    dones = rng.random((25, 3)) < 0.2
+    norm = ReturnNormalizer(gamma=0.9, per_agent=True)
+    norm(torch.from_numpy(rewards[:10]), torch.from_numpy(dones[:10]))
+    out = norm(torch.from_numpy(rewards[10:]), torch.from_numpy(dones[10:]))
+    rets = naive_returns(rewards, dones, 0.9)
+    stds = rets.reshape(-1, 2).std(axis=0, ddof=1)
+    assert norm.count == 75  # returns behind each agent's statistic
+    np.testing.assert_allclose(norm.stds().numpy(), stds, rtol=1e-10)
+    np.testing.assert_allclose(out.numpy(), rewards[10:] / stds, rtol=1e-10)
+    assert np.isclose(norm.std, stds.mean())
+
+
+def test_per_agent_state_round_trip_and_a_mode_mismatch_is_refused() -> None:
+    rng = np.random.default_rng(3)
+    a, b = ReturnNormalizer(0.95, per_agent=True), ReturnNormalizer(0.95, per_agent=True)
+    a(torch.from_numpy(rng.normal(size=(5, 2, 3))), torch.zeros(5, 2, dtype=torch.bool))
+    b.load_state_dict(a.state_dict())
+    r, d = torch.from_numpy(rng.normal(size=(5, 2, 3))), torch.from_numpy(rng.random((5, 2)) < 0.3)
+    torch.testing.assert_close(a(r, d), b(r, d), atol=0, rtol=0)
+    with pytest.raises(TeamGailError, match="reward std is per agent"):
+        ReturnNormalizer(0.95).load_state_dict(a.state_dict())
+
+
+def test_a_checkpoint_from_before_the_option_loads_as_pooled() -> None:
+    old = {"gamma": 0.99, "count": 6, "mean": 0.5, "m2": 3.0, "ret": torch.zeros(2, 3, dtype=torch.float64)}
+    norm = ReturnNormalizer()
+    norm.load_state_dict(old)
+    assert norm.std == pytest.approx(np.sqrt(3.0 / 5))
+    with pytest.raises(TeamGailError, match="reward std is pooled"):
+        ReturnNormalizer(per_agent=True).load_state_dict(old)

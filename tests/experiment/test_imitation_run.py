@@ -129,16 +129,17 @@ def test_resume_after_crash_equals_uninterrupted_for_ours(
     assert [p.name for p in (tmp_path / "crash").glob("demos-*.h5")] == ["demos-pcp-5x5-400-seed0.h5"]
 
 
-def test_absorbing_run_with_penalty_replay_history_and_lr_decay_resumes_exactly_and_old_configs_load_without_them(
+def test_absorbing_run_with_penalty_replay_history_lr_decay_and_agent_reward_std_resumes_exactly_and_old_configs_load(
     tmp_path: Path, killed_at: Callable[[int], Any]
 ) -> None:
     # The penalty's interpolation weights come from the checkpointed discriminator-data generator, the
     # replayed rollouts and the history's tail from the checkpoint itself, the decayed rate from the
-    # iteration count (the checkpoint's optimiser state carries the config's rate, not the last one set).
+    # iteration count (the checkpoint's optimiser state carries the config's rate, not the last one set),
+    # each agent's reward statistics from the checkpointed normaliser.
     im = dataclasses.replace(
         OURS.imitation, absorbing=True, bc="none", grad_penalty=10.0, disc_replay=2, disc_history=3
     )
-    ppo = dataclasses.replace(OURS.ppo, lr_schedule="linear")
+    ppo = dataclasses.replace(OURS.ppo, lr_schedule="linear", reward_std="per-agent")
     cfg = dataclasses.replace(OURS, env="pp-5x5", iterations=3, imitation=im, ppo=ppo)
     full = run_mod.train(cfg, run_dir=tmp_path / "full")
     with killed_at(3):
@@ -152,10 +153,10 @@ def test_absorbing_run_with_penalty_replay_history_and_lr_decay_resumes_exactly_
     # config.json files written before the switches existed have none of their keys: they mean off.
     data = to_dict(resolve(OURS))
     del data["imitation"]["absorbing"], data["imitation"]["grad_penalty"], data["imitation"]["disc_replay"]
-    del data["imitation"]["disc_history"], data["ppo"]["lr_schedule"]
+    del data["imitation"]["disc_history"], data["ppo"]["lr_schedule"], data["ppo"]["reward_std"]
     old = from_dict(TrainConfig, data)
     assert old.imitation.absorbing is False and old.imitation.grad_penalty == 0.0 and old.imitation.disc_replay == 1
-    assert old.ppo.lr_schedule == "constant" and old.imitation.disc_history == 1
+    assert old.ppo.lr_schedule == "constant" and old.imitation.disc_history == 1 and old.ppo.reward_std == "pooled"
 
 
 def test_pretrain_changes_the_policy_before_iteration_one(tmp_path: Path) -> None:

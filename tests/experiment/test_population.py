@@ -68,7 +68,9 @@ def test_each_member_equals_its_single_run_for_seeds_and_a_per_member_rate(
         TINY,
         dataclasses.replace(TINY, seed=1),
         dataclasses.replace(TINY, seed=1, ppo=dataclasses.replace(TINY.ppo, lr=3e-3)),
-        dataclasses.replace(TINY, seed=1, ppo=dataclasses.replace(TINY.ppo, lr_schedule="linear")),
+        dataclasses.replace(
+            TINY, seed=1, ppo=dataclasses.replace(TINY.ppo, lr_schedule="linear", reward_std="per-agent")
+        ),
     ]
     names = ["seed-0", "seed-1", "seed-1-lr3e-3", "seed-1-linear"]
     summaries = pop.train_population(
@@ -82,7 +84,7 @@ def test_each_member_equals_its_single_run_for_seeds_and_a_per_member_rate(
         member = tmp_path / "pop" / name
         assert {p.name for p in member.iterdir()} >= {"config.json", "metrics.csv", "summary.json", "checkpoint.pt"}
         _assert_same_run(member, tmp_path / "single" / name)
-    # The seed-1 members differ only in their rate or its schedule, and it shows.
+    # The seed-1 members differ only in their rate or its schedule (and the last in its reward std), and it shows.
     last = {name: _rows(tmp_path / "pop" / name)[-1] for name in names}
     assert last["seed-1"] != last["seed-1-lr3e-3"]
     assert last["seed-1-linear"]["lr"] == pytest.approx(TINY.ppo.lr / 2) and "lr" not in last["seed-1"]

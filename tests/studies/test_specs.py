@@ -69,6 +69,7 @@ SEEDS = {
         ("truncation_fc10", 1),
         ("unbiased_segments", 6),
         ("unbiased_history", 6),
+        ("unbiased_budget", 9),
     ],
 )
 def test_checked_in_specs_validate(tmp_path: Path, name: str, trials: int) -> None:

@@ -1,37 +1,48 @@
 """Reward scaling by the running std of the discounted return (DESIGN "Losses"; the reference never reset it).
 
 For every (copy, agent) a discounted return ``G ← γ G + r`` is accumulated and reset to 0 after
-the copy's episode ends; the std of all G seen so far (sample std, Chan's parallel update) scales
-the rewards. No mean is subtracted: a per-step cost keeps its sign. With fewer than 2 returns seen
-the std is 1.
+the copy's episode ends; the std of the G seen so far (sample std, Chan's parallel update) scales
+the rewards: one std over every agent's returns (``per_agent=False``, the default) or one per
+agent (``per_agent=True``, as the reference code keeps a running moment per agent id). No mean is
+subtracted: a per-step cost keeps its sign. With fewer than 2 returns seen the std is 1.
 """
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import torch
 from torch import Tensor
 
+from teamgail.errors import TeamGailError
+
 
 class ReturnNormalizer:
-    """Divides rewards [T, E, N] by the running std of their discounted return; state survives rollouts."""
+    """Divides rewards [T, E, N] by the running std of their discounted return; state survives rollouts.
 
-    def __init__(self, gamma: float = 0.99, eps: float = 1e-8) -> None:
+    ``mean`` and ``m2`` are float64 tensors of shape [] (pooled) or [N] (``per_agent``); ``count`` is
+    the number of returns behind each of them.
+    """
+
+    def __init__(self, gamma: float = 0.99, eps: float = 1e-8, per_agent: bool = False) -> None:
         self.gamma = gamma
         self.eps = eps
+        self.per_agent = per_agent
         self.count = 0
-        self.mean = 0.0
-        self.m2 = 0.0
+        self.mean = torch.zeros((), dtype=torch.float64)
+        self.m2 = torch.zeros((), dtype=torch.float64)
         self.ret: Tensor | None = None  # [E, N] running discounted return of the current episodes
+
+    def stds(self) -> Tensor:
+        """Sample std of the returns seen so far, [] pooled or [N] per agent (ones with fewer than 2)."""
+        if self.count < 2:
+            return torch.ones_like(self.m2)
+        return (self.m2 / (self.count - 1)).sqrt()
 
     @property
     def std(self) -> float:
-        """Sample std of the returns seen so far (1 with fewer than 2)."""
-        if self.count < 2:
-            return 1.0
-        return math.sqrt(self.m2 / (self.count - 1))
+        """The pooled std, or the mean of the agents' stds (the figure a run logs as ``reward_std``)."""
+        return float(self.stds().mean())
 
     def update(self, rewards: Tensor, dones: Tensor) -> None:
         """Accumulate the returns of rewards [T, E, N] (done bool [T, E]: the episode ended at that step)."""
@@ -45,34 +56,40 @@ class ReturnNormalizer:
             rets[t] = ret
             ret = ret * keep[t]
         self.ret = ret
-        n = rets.numel()
-        b_mean = rets.mean().item()
-        b_m2 = ((rets - b_mean) ** 2).sum().item()
+        # Pooled: one statistic over (T, E, N); per agent: one per agent over (T, E).
+        dims = (0, 1) if self.per_agent else tuple(range(rets.dim()))
+        n = rets.numel() // (rets.shape[-1] if self.per_agent else 1)
+        b_mean = rets.mean(dim=dims)
+        b_m2 = ((rets - b_mean) ** 2).sum(dim=dims)
         total = self.count + n
         delta = b_mean - self.mean
-        self.mean += delta * n / total
-        self.m2 += b_m2 + delta**2 * self.count * n / total
+        self.mean = self.mean + delta * n / total
+        self.m2 = self.m2 + b_m2 + delta**2 * self.count * n / total
         self.count = total
 
     def __call__(self, rewards: Tensor, dones: Tensor) -> Tensor:
-        """Update with rewards [T, E, N], dones [T, E]; return the rewards divided by the updated std."""
+        """Update with rewards [T, E, N], dones [T, E]; return the rewards divided by the updated std(s)."""
         self.update(rewards, dones)
-        return rewards / max(self.std, self.eps)
+        return rewards / self.stds().clamp(min=self.eps).to(rewards.dtype)
 
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to resume exactly (for checkpoints)."""
         return {
             "gamma": self.gamma,
+            "per_agent": self.per_agent,
             "count": self.count,
-            "mean": self.mean,
-            "m2": self.m2,
+            "mean": self.mean.clone(),
+            "m2": self.m2.clone(),
             "ret": None if self.ret is None else self.ret.clone(),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore a ``state_dict``."""
+        """Restore a ``state_dict`` (a checkpoint saved before ``per_agent`` existed holds floats: pooled)."""
+        saved = "per agent" if state.get("per_agent", False) else "pooled"
+        if saved != ("per agent" if self.per_agent else "pooled"):
+            raise TeamGailError(f"the checkpoint's reward std is {saved}, this run's config asks for the other.")
         self.gamma = float(state["gamma"])
         self.count = int(state["count"])
-        self.mean = float(state["mean"])
-        self.m2 = float(state["m2"])
+        self.mean = torch.as_tensor(state["mean"], dtype=torch.float64).clone()
+        self.m2 = torch.as_tensor(state["m2"], dtype=torch.float64).clone()
         self.ret = None if state["ret"] is None else state["ret"].clone()

@@ -67,6 +67,9 @@ class PPOConfig:
     as the end of the task, as the reference code does; the thesis does not say)."""
     normalize_rewards: bool = True
     """Divide rewards by the running std of the discounted return (``ReturnNormalizer``)."""
+    reward_std: Literal["pooled", "per-agent"] = "pooled"
+    """That std taken over every agent's returns (pooled) or one per agent, as the reference code keeps it
+    (the thesis does not say)."""
     target_kl: float | None = None
     """Stop the epochs at the first minibatch whose approx KL from the rollout policy exceeds this (None: never)."""
     # Beyond the thesis (which has no such stop): the late collapses of docs/results.md follow single

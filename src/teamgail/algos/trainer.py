@@ -237,7 +237,7 @@ def make_learner(
     optimizer = torch.optim.Adam(params, lr=cfg.lr, eps=cfg.adam_eps, fused=True)
     generator = torch.Generator().manual_seed(seed)
     carry = start_carry(env, policy, seed)
-    normalizer = ReturnNormalizer(cfg.gamma)
+    normalizer = ReturnNormalizer(cfg.gamma, per_agent=cfg.reward_std == "per-agent")
     if compile:
         check_compiler()  # fail before the run starts, not at the first update
     return Learner(

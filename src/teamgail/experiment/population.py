@@ -48,6 +48,8 @@ FREE |= {"imitation.discriminator", "imitation.disc_hidden", "imitation.absorbin
 FREE |= {"imitation.disc_schedule", "imitation.grad_penalty", "imitation.disc_replay", "imitation.disc_history"}
 # Each member's rate is set in its own optimiser before every iteration (algos/trainer.py).
 FREE |= {"ppo.lr_schedule"}
+# Each member scales its own rewards, before the batched step.
+FREE |= {"ppo.reward_std"}
 
 
 def parse_seeds(text: str) -> list[int]:
