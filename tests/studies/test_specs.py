@@ -22,6 +22,7 @@ SEEDS = {
     "claims_seeds": FIVE,
     "control_fc5": FIVE,
     "truncation_fc10": {0},
+    "reward_std_fc10": {0},
     "unbiased_lr_decay": FIVE,
 }
 """The specs whose seeds are not the thesis' three."""
@@ -70,6 +71,7 @@ SEEDS = {
         ("unbiased_segments", 6),
         ("unbiased_history", 6),
         ("unbiased_budget", 9),
+        ("reward_std_fc10", 1),
     ],
 )
 def test_checked_in_specs_validate(tmp_path: Path, name: str, trials: int) -> None:
