@@ -72,6 +72,7 @@ SEEDS = {
         ("unbiased_history", 6),
         ("unbiased_budget", 9),
         ("reward_std_fc10", 1),
+        ("unbiased_local", 6),
     ],
 )
 def test_checked_in_specs_validate(tmp_path: Path, name: str, trials: int) -> None:
