@@ -73,6 +73,7 @@ SEEDS = {
         ("unbiased_budget", 9),
         ("reward_std_fc10", 1),
         ("unbiased_local", 6),
+        ("unbiased_lr_decay_fc5", 3),
     ],
 )
 def test_checked_in_specs_validate(tmp_path: Path, name: str, trials: int) -> None:
