@@ -10,9 +10,12 @@ need a non-root user or a read-only mount and are in test_sandbox.py.
 from __future__ import annotations
 
 import dataclasses
+import io
 import json
 import shutil
+import struct
 import typing
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +29,19 @@ from teamgail.data.dataset import save_demonstrations
 from teamgail.envs.registry import check_env_id
 from teamgail.experiment import run as run_mod
 from teamgail.experiment.config import ImitationConfig, ModelConfig, TrainConfig, to_dict
+
+
+def flip_inside_a_record(ckpt: bytes) -> bytes:
+    """The checkpoint with one bit flipped mid-way through its largest stored record, which its CRC-32 covers.
+
+    (A fixed offset from the end may land in the zip's directory or alignment padding, which no checksum covers,
+    and where it lands moves whenever the checkpoint gains an entry.)
+    """
+    info = max(zipfile.ZipFile(io.BytesIO(ckpt)).infolist(), key=lambda i: i.compress_size)
+    # A local file header is 30 bytes, then the name and the extra field, then the record's data.
+    name_len, extra_len = struct.unpack("<HH", ckpt[info.header_offset + 26 : info.header_offset + 30])
+    at = info.header_offset + 30 + name_len + extra_len + info.compress_size // 2
+    return ckpt[:at] + bytes([ckpt[at] ^ 0x01]) + ckpt[at + 1 :]
 
 
 @pytest.fixture(scope="module")
@@ -49,7 +65,7 @@ def ws(tmp_path_factory: pytest.TempPathFactory) -> Path:
     damaged = {
         "run-trunc": ckpt[: len(ckpt) // 2],
         "run-garbage": b"\x00" * 1000,
-        "run-flip": ckpt[:-5000] + bytes([ckpt[-5000] ^ 0x01]) + ckpt[-4999:],
+        "run-flip": flip_inside_a_record(ckpt),
     }
     for name, content in damaged.items():
         shutil.copytree(w / "run", w / name)
