@@ -17,6 +17,7 @@ from teamgail.algos.ppo import (
 )
 from teamgail.algos.returns import gae
 from teamgail.algos.rollout import collect_rollout
+from teamgail.algos.trainer import _collect  # steps 1-4 of an iteration: rollout, rewards, their scaling
 from teamgail.data.collect import collect_demonstrations
 from teamgail.experiment.build import build_run
 from teamgail.experiment.config import ImitationConfig, ModelConfig, TrainConfig, resolve
@@ -135,8 +136,6 @@ def test_truncation_is_bootstrapped_or_read_as_termination() -> None:
 
 @pytest.mark.parametrize("reward_std", ["pooled", "per-agent"])
 def test_the_reward_std_option_reaches_the_run_s_rewards(demos, reward_std: str) -> None:
-    from teamgail.algos.trainer import _collect
-
     cfg = _cfg(disc_lr=1e-3)
     cfg = replace(cfg, ppo=replace(cfg.ppo, reward_std=reward_std))
     learner, imitation, _ = _rollout(cfg, demos)
