@@ -24,6 +24,7 @@ SEEDS = {
     "truncation_fc10": {0},
     "reward_std_fc10": {0},
     "unbiased_lr_decay": FIVE,
+    "unbiased_budget": FIVE,
 }
 """The specs whose seeds are not the thesis' three."""
 
@@ -70,7 +71,7 @@ SEEDS = {
         ("truncation_fc10", 1),
         ("unbiased_segments", 6),
         ("unbiased_history", 6),
-        ("unbiased_budget", 9),
+        ("unbiased_budget", 15),
         ("reward_std_fc10", 1),
         ("unbiased_local", 6),
         ("unbiased_lr_decay_fc5", 3),
