@@ -58,8 +58,8 @@ class ReturnNormalizer:
         self.ret = ret
         # Pooled: one statistic over (T, E, N); per agent: one per agent over (T, E).
         dims = (0, 1) if self.per_agent else tuple(range(rets.dim()))
-        n = rets.numel() // (rets.shape[-1] if self.per_agent else 1)
         b_mean = rets.mean(dim=dims)
+        n = rets.numel() // b_mean.numel()  # returns behind each statistic
         b_m2 = ((rets - b_mean) ** 2).sum(dim=dims)
         total = self.count + n
         delta = b_mean - self.mean
@@ -85,8 +85,8 @@ class ReturnNormalizer:
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore a ``state_dict`` (a checkpoint saved before ``per_agent`` existed holds floats: pooled)."""
-        saved = "per agent" if state.get("per_agent", False) else "pooled"
-        if saved != ("per agent" if self.per_agent else "pooled"):
+        if bool(state.get("per_agent", False)) != self.per_agent:
+            saved = "pooled" if self.per_agent else "per agent"
             raise TeamGailError(f"the checkpoint's reward std is {saved}, this run's config asks for the other.")
         self.gamma = float(state["gamma"])
         self.count = int(state["count"])
