@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 
 import pytest
 import torch
@@ -68,11 +69,16 @@ def test_the_cpu_program_gets_the_cpp_wrapper_where_python_headers_exist(monkeyp
     seen: list[object] = []
     monkeypatch.setattr(compile_mod, "check_compiler", lambda: None)
     monkeypatch.setattr(compile_mod.torch, "compile", lambda fn, dynamic, options: seen.append((dynamic, options)))
-    compile_mod.maybe_compile(len, enabled=True)
-    compile_mod.maybe_compile(len, enabled=True, device="cuda:0")
+
+    def fn(x: Tensor) -> Tensor:
+        return x
+
+    compile_mod.maybe_compile(fn, enabled=True)
+    compile_mod.maybe_compile(fn, enabled=True, device="cuda:0")
     monkeypatch.setattr(compile_mod.sysconfig, "get_paths", lambda: {"include": "/nonexistent"})
-    compile_mod.maybe_compile(len, enabled=True)  # no Python.h to build the C++ wrapper's extension with
-    assert seen == [(False, {"cpp_wrapper": True}), (False, None), (False, None)]
+    compile_mod.maybe_compile(fn, enabled=True)  # no Python.h to build the C++ wrapper's extension with
+    tensors_only = {"guard_filter_fn": torch.compiler.keep_tensor_guards_unsafe}  # every program's guards
+    assert seen == [(False, {**tensors_only, "cpp_wrapper": True}), (False, tensors_only), (False, tensors_only)]
 
 
 class _Linear(nn.Module):
@@ -111,3 +117,20 @@ def test_a_compiled_step_equals_the_eager_one_with_either_wrapper(
     for p, q in zip(models[0].parameters(), models[1].parameters()):
         torch.testing.assert_close(p, q, rtol=1e-4, atol=1e-5)
     assert not torch.equal(models[0].lin.weight, start)  # it did step
+
+
+def test_each_compiled_function_gets_a_code_object_of_its_own() -> None:
+    """Compiled programs are kept per code object and guard only their tensors: two closures of one function must
+    not share (and so silently reuse) one another's program."""
+
+    def make(w: float) -> Callable[[Tensor], Tensor]:
+        def f(x: Tensor) -> Tensor:
+            return x * w
+
+        return f
+
+    if not compile_mod.has_compiler():
+        pytest.skip("no C++ compiler")
+    a, b = compile_mod.maybe_compile(make(2.0), True), compile_mod.maybe_compile(make(3.0), True)
+    x = torch.ones(2)
+    assert torch.equal(a(x), x * 2) and torch.equal(b(x), x * 3)

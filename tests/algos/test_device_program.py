@@ -23,10 +23,10 @@ def _on_meta(step: PopulationStep, batch: tuple) -> dict[str, torch.Tensor]:
     """The step's program on meta tensors (``__call__`` would copy the stats back, which meta tensors cannot)."""
     step.begin()
     params, state = step._stacked  # type: ignore[misc]
-    assert all(p.device == META for p in params) and all(s.device == META for g in state for s in g)
+    assert params.device == META and all(s.device == META for s in state) and step.held.device == META
     batch = tree_map(lambda x: None if x is None else x.to(META), batch)
     lr, on = torch.tensor([1e-3]).to(META), torch.ones(1, dtype=torch.bool).to(META)
-    return step._update(params, state, lr, on, batch)
+    return step._update.run(params, state, lr, on, step.held, batch)
 
 
 @pytest.mark.parametrize(("env", "comm", "disc"), [("pcp-5x5", "concat", "mixed"), ("pp-5x5", "attention", "central")])

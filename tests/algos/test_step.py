@@ -163,3 +163,19 @@ def test_steps_with_one_share_key_run_one_program_and_others_their_own(compiled:
     b.end()
     assert all(torch.equal(p, q) for p, q in zip(a.modules[0].parameters(), before))
     assert not all(torch.equal(p, q) for p, q in zip(b.modules[0].parameters(), before))
+
+
+def test_a_functional_step_refuses_a_batch_of_another_structure(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Its compiled program checks only tensor shapes (``maybe_compile``): a None where a tensor was, or another
+    Python number, must not reach it."""
+    monkeypatch.setattr(step_mod, "maybe_compile", lambda fn, enabled, device="cpu": fn)
+    model = _Regression()
+    step = PopulationStep([model], [torch.optim.Adam(model.parameters(), lr=1e-2)], 5.0, compile=True)
+    x, y = stack_members([_data(0)])
+    step.begin()
+    step(x, y)
+    for other in ((x, None), (x, y, 1.0)):
+        with pytest.raises(ValueError, match="another structure"):
+            step(*other)
+    step(x, y)  # the structure it was built for still runs
+    step.end()

@@ -1,4 +1,4 @@
-"""The population step's written-out clip and Adam on stacked [K, ...] tensors against torch's own, member by member.
+"""The population step's written-out clip and Adam on stacked [K, P] rows against torch's own, member by member.
 
 ``clip_and_adam`` must equal ``nn.utils.clip_grad_norm_`` (over every gradient, frozen parameters
 included) followed by ``torch.optim.Adam`` at each member's own rate, skip inactive members without
@@ -23,57 +23,70 @@ BETAS, EPS, MAX_NORM = (0.8, 0.95), 1e-3, 1.0
 """Unusual betas and a large ε, so swapping β1/β2 or moving ε inside the root changes the numbers."""
 
 
-def _grads(gen: torch.Generator, scales: list[float]) -> list[torch.Tensor]:
-    """Per parameter a [K, ...] gradient; member k's scaled by ``scales[k]`` (some under the clip, some over)."""
+def _grads(gen: torch.Generator, scales: list[float]) -> torch.Tensor:
+    """[K, P] gradients, one row per member (the parameters of SHAPES flattened and joined); member k's scaled by
+    ``scales[k]`` (some under the clip, some over)."""
     s = torch.tensor(scales)
-    return [torch.randn(len(scales), *shape, generator=gen) * s.reshape(-1, *[1] * len(shape)) for shape in SHAPES]
+    return torch.randn(len(scales), P, generator=gen) * s[:, None]
+
+
+P = sum(torch.Size(shape).numel() for shape in SHAPES)
+HELD = torch.cat([torch.full((torch.Size(shape).numel(),), i < 2) for i, shape in enumerate(SHAPES)])
+"""[P]: the entries of the two held parameters (the third is frozen)."""
+
+
+def _split(row: torch.Tensor) -> list[torch.Tensor]:
+    """A member's row [P] as the parameters of SHAPES."""
+    return [x.view(shape) for x, shape in zip(row.split([torch.Size(s).numel() for s in SHAPES]), SHAPES)]
 
 
 def test_clip_and_adam_equals_clip_grad_norm_and_torch_adam_per_member() -> None:
     gen = torch.Generator().manual_seed(0)
     k_members, rates = 3, torch.tensor([1e-2, 3e-2, 5e-3])
-    start = [torch.randn(k_members, *shape, generator=gen) for shape in SHAPES]
-    params = [p.clone() for p in start[:2]]  # the held (trainable) ones
-    state = [[torch.zeros_like(p) for p in params], [torch.zeros_like(p) for p in params]]
-    state.append([torch.zeros(k_members) for _ in params])
-    refs = [[nn.Parameter(p[k].clone()) for p in start] for k in range(k_members)]
+    start = torch.randn(k_members, P, generator=gen)
+    params = start.clone()
+    state = (torch.zeros(k_members, P), torch.zeros(k_members, P), torch.zeros(k_members))
+    refs = [[nn.Parameter(p.clone()) for p in _split(start[k])] for k in range(k_members)]
     ref_opts = [torch.optim.Adam(r[:2], lr=float(rates[k]), betas=BETAS, eps=EPS) for k, r in enumerate(refs)]
     hyper = {"betas": BETAS, "eps": EPS, "max_grad_norm": MAX_NORM}
     masks = [[True, True, True], [True, False, True], [False, True, True], [True, True, False]]
     for active in masks:
         grads = _grads(gen, [0.05, 3.0, 0.3])  # member 1's norm is over the clip, the others under it
-        norms = clip_and_adam(params, grads[:2], state, rates, torch.tensor(active), hyper, all_grads=grads)
+        norms = clip_and_adam(params, grads, state, rates, torch.tensor(active), HELD, hyper)
         for k in range(k_members):
-            want = torch.linalg.vector_norm(torch.cat([g[k].flatten() for g in grads]))
+            want = torch.linalg.vector_norm(grads[k])
             assert float(norms[k]) == pytest.approx(float(want), rel=1e-5)
             if not active[k]:
                 continue
-            for p, g in zip(refs[k], grads):
-                p.grad = g[k].clone()
+            for p, g in zip(refs[k], _split(grads[k])):
+                p.grad = g.clone()
             assert float(nn.utils.clip_grad_norm_(refs[k], MAX_NORM)) == pytest.approx(float(want), rel=1e-5)
             ref_opts[k].step()
     for k in range(k_members):
         n_steps = sum(m[k] for m in masks)
-        for i in range(2):
-            torch.testing.assert_close(params[i][k], refs[k][i].detach(), rtol=1e-5, atol=1e-7)
+        mine = zip(_split(params[k]), _split(state[0][k]), _split(state[1][k]))
+        for i, (p, m, v) in enumerate(mine):
+            if i == 2:  # the frozen parameter: never moved, no Adam state in torch's optimiser
+                assert torch.equal(p, _split(start[k])[2]) and not ref_opts[k].state.get(refs[k][2])
+                continue
+            torch.testing.assert_close(p, refs[k][i].detach(), rtol=1e-5, atol=1e-7)
             ref_state = ref_opts[k].state[refs[k][i]]
-            torch.testing.assert_close(state[0][i][k], ref_state["exp_avg"], rtol=1e-5, atol=1e-8)
-            torch.testing.assert_close(state[1][i][k], ref_state["exp_avg_sq"], rtol=1e-5, atol=1e-10)
-            assert float(state[2][i][k]) == float(ref_state["step"]) == n_steps
-        assert not ref_opts[k].state.get(refs[k][2])  # the frozen parameter has no Adam state
+            torch.testing.assert_close(m, ref_state["exp_avg"], rtol=1e-5, atol=1e-8)
+            torch.testing.assert_close(v, ref_state["exp_avg_sq"], rtol=1e-5, atol=1e-10)
+        assert float(state[2][k]) == float(ref_opts[k].state[refs[k][0]]["step"]) == n_steps
 
 
 def test_an_all_inactive_step_changes_nothing() -> None:
     gen = torch.Generator().manual_seed(1)
-    params = [torch.randn(2, *s, generator=gen) for s in SHAPES]
-    state = [[torch.rand_like(p) for p in params], [torch.rand_like(p) for p in params], [torch.full((2,), 4.0)] * 3]
+    params = torch.randn(2, P, generator=gen)
+    state = (torch.rand(2, P, generator=gen), torch.rand(2, P, generator=gen), torch.full((2,), 4.0))
     before = copy.deepcopy((params, state))
     hyper = {"betas": BETAS, "eps": EPS, "max_grad_norm": MAX_NORM}
     clip_and_adam(
-        params, _grads(gen, [1.0, 1.0]), state, torch.tensor([0.1, 0.1]), torch.zeros(2, dtype=torch.bool), hyper
+        params, _grads(gen, [1.0, 1.0]), state, torch.tensor([0.1, 0.1]), torch.zeros(2, dtype=torch.bool), HELD, hyper
     )
-    assert all(torch.equal(a, b) for a, b in zip(params, before[0]))
-    assert all(torch.equal(a, b) for xs, ys in zip(state, before[1]) for a, b in zip(xs, ys))
+    assert torch.equal(params, before[0])
+    assert all(torch.equal(a, b) for a, b in zip(state, before[1]))
 
 
 class _TwoLayers(nn.Module):
@@ -161,14 +174,15 @@ def test_a_step_needs_begin_and_end_needs_a_begin() -> None:
 
 def test_the_clip_coefficient_is_max_over_norm_plus_1e6_as_torchs() -> None:
     """At tiny norms the 1e-6 in max / (norm + 1e-6) dominates: the clipped gradient must still be torch's."""
-    g = [torch.full((1, 4), 1e-6)]  # norm 2e-6
-    p, ref = [torch.zeros(1, 4)], nn.Parameter(torch.zeros(4))
-    state = [[torch.zeros(1, 4)], [torch.zeros(1, 4)], [torch.zeros(1)]]
+    g = torch.full((1, 4), 1e-6)  # norm 2e-6
+    p, ref = torch.zeros(1, 4), nn.Parameter(torch.zeros(4))
+    state = (torch.zeros(1, 4), torch.zeros(1, 4), torch.zeros(1))
     hyper = {"betas": BETAS, "eps": EPS, "max_grad_norm": 1e-6}
-    clip_and_adam(p, g, state, torch.tensor([1.0]), torch.ones(1, dtype=torch.bool), hyper)
-    ref.grad = g[0][0].clone()
+    held = torch.ones(4, dtype=torch.bool)
+    clip_and_adam(p, g, state, torch.tensor([1.0]), torch.ones(1, dtype=torch.bool), held, hyper)
+    ref.grad = g[0].clone()
     nn.utils.clip_grad_norm_([ref], 1e-6)
-    torch.testing.assert_close(state[0][0][0], (1 - BETAS[0]) * ref.grad, rtol=1e-6, atol=0)
+    torch.testing.assert_close(state[0][0], (1 - BETAS[0]) * ref.grad, rtol=1e-6, atol=0)
 
 
 def test_the_eager_step_ignores_stale_gradients_and_leaves_none() -> None:

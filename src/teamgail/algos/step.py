@@ -4,14 +4,15 @@ The eager update of a minibatch is hundreds of tiny kernels, each paying PyTorch
 overhead, and ``loss.backward()`` + ``optimizer.step()`` cannot be captured by ``torch.compile``
 as one graph. Here the gradient comes from ``torch.func.grad`` of a ``functional_call`` of the
 loss module, vmapped over the K members of a population (a single run is K = 1), and the clip
-and the Adam update are written on the stacked parameter tensors [K, ...], so the whole step is
-one traceable function that ``torch.compile`` turns into one fused program (docs/performance.md).
+and the Adam update are written on the stacked parameters — one row [P] per member, every
+parameter flattened into it — so the whole step is one traceable function that
+``torch.compile`` turns into one fused program (docs/performance.md).
 On an accelerator (``device`` cuda) the stacked tensors live there: the step runs on it, compiled
 or not, while the members' modules, optimisers and checkpoints stay on the CPU with the rollouts.
 
 Each member keeps its own modules and its own ``torch.optim.Adam``: ``begin`` stacks their
-parameters and Adam state (``exp_avg``, ``exp_avg_sq``, ``step``) into [K, ...] tensors, the
-steps update those in place, and ``end`` writes them back. The update is written exactly as
+parameters and Adam state (``exp_avg``, ``exp_avg_sq`` [K, P], ``step`` [K]), the steps update
+those in place, and ``end`` writes them back. The update is written exactly as
 ``torch.optim.Adam`` computes it, so checkpoints keep the optimiser's ``state_dict`` format and
 each optimiser's ``param_groups`` stay the single source of its rate (per member), ε and betas.
 """
@@ -25,11 +26,9 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 from torch.func import functional_call, grad, vmap
-from torch.utils._pytree import tree_map
+from torch.utils._pytree import TreeSpec, tree_flatten, tree_map
 
 from teamgail.algos.compile import maybe_compile
-
-_ADAM_KEYS = ("exp_avg", "exp_avg_sq", "step")
 
 
 def stack_members(batches: Sequence[Any]) -> Any:
@@ -54,53 +53,50 @@ def _adam_state(optimizer: torch.optim.Optimizer, p: nn.Parameter) -> dict[str, 
     return state
 
 
+def _row(tensors: Sequence[Tensor]) -> Tensor:
+    """Tensors flattened and joined into one row [P] (parameter order)."""
+    return torch.cat([t.reshape(-1) for t in tensors])
+
+
 def _held(optimizer: torch.optim.Optimizer) -> set[int]:
     """The ids of the parameters an optimiser updates."""
     return {id(p) for group in optimizer.param_groups for p in group["params"]}
 
 
-def _per_member(x: Tensor, like: Tensor) -> Tensor:
-    """[K] -> [K, 1, ..., 1] broadcasting over ``like`` [K, ...]."""
-    return x.reshape(-1, *([1] * (like.dim() - 1)))
-
-
 def clip_and_adam(
-    params: Sequence[Tensor],
-    grads: Sequence[Tensor],
-    state: Sequence[Sequence[Tensor]],
+    params: Tensor,
+    grads: Tensor,
+    state: tuple[Tensor, Tensor, Tensor],
     lr: Tensor,
     active: Tensor,
+    held: Tensor,
     hyper: dict[str, Any],
-    all_grads: Sequence[Tensor] | None = None,
 ) -> Tensor:
-    """Per member: clip ``grads`` [K, ...] to global norm ``max_grad_norm``, one Adam step in place; the norms [K].
+    """Per member: clip ``grads`` [K, P] to global norm ``max_grad_norm``, one Adam step of ``params`` [K, P] in
+    place where ``held`` [P] (the entries the optimiser updates); the norms [K].
 
-    As ``nn.utils.clip_grad_norm_`` (coefficient ``max / (norm + 1e-6)``, at most 1; the norm over
-    ``all_grads`` when given, e.g. including parameters the optimiser does not update) followed by
-    ``torch.optim.Adam``: ``m ← β1 m + (1-β1) g``, ``v ← β2 v + (1-β2) g²``,
-    ``p ← p - lr/(1-β1^t) · m / (√v / √(1-β2^t) + ε)``. Members with ``active`` False keep their
-    parameters and state unchanged (a stopped or diverged member).
+    As ``nn.utils.clip_grad_norm_`` (coefficient ``max / (norm + 1e-6)``, at most 1; the norm over every
+    entry, held or not) followed by ``torch.optim.Adam``: ``m ← β1 m + (1-β1) g``, ``v ← β2 v + (1-β2) g²``,
+    ``p ← p - lr/(1-β1^t) · m / (√v / √(1-β2^t) + ε)``. ``state`` is (exp_avg [K, P], exp_avg_sq [K, P],
+    step [K]). Members with ``active`` [K] False keep their parameters and state unchanged (a stopped or
+    diverged member).
     """
-    every = grads if all_grads is None else all_grads
-    norms = torch.stack([torch.linalg.vector_norm(g.flatten(1), dim=1) for g in every], dim=1)  # [K, P]
-    norm = torch.linalg.vector_norm(norms, dim=1)  # [K]
+    norm = torch.linalg.vector_norm(grads, dim=1)  # [K]
     coef = (hyper["max_grad_norm"] / (norm + 1e-6)).clamp(max=1.0)
     beta1, beta2 = hyper["betas"]
     exp_avg, exp_avg_sq, steps = state
     with torch.no_grad():
-        t = steps[0] + active.to(steps[0].dtype)  # [K]: every parameter of a member has the same step count
+        t = steps + active.to(steps.dtype)  # [K]
         bias1, bias2_sqrt = 1.0 - beta1**t, (1.0 - beta2**t).sqrt()
-        for p, g, m, v, s in zip(params, grads, exp_avg, exp_avg_sq, steps):
-            on = _per_member(active, p)
-            g = g * _per_member(coef, g)
-            m_new = torch.lerp(m, g, 1.0 - beta1)
-            v_new = v * beta2 + (1.0 - beta2) * g * g
-            rate = _per_member(lr / bias1, p)
-            update = rate * m_new / (v_new.sqrt() / _per_member(bias2_sqrt, p) + hyper["eps"])
-            p.copy_(torch.where(on, p - update, p))
-            m.copy_(torch.where(on, m_new, m))
-            v.copy_(torch.where(on, v_new, v))
-            s.copy_(t)
+        on = active[:, None] & held[None, :]  # [K, P]
+        g = grads * coef[:, None]
+        m_new = torch.lerp(exp_avg, g, 1.0 - beta1)
+        v_new = exp_avg_sq * beta2 + (1.0 - beta2) * g * g
+        update = (lr / bias1)[:, None] * m_new / (v_new.sqrt() / bias2_sqrt[:, None] + hyper["eps"])
+        params.copy_(torch.where(on, params - update, params))
+        exp_avg.copy_(torch.where(on, m_new, exp_avg))
+        exp_avg_sq.copy_(torch.where(on, v_new, exp_avg_sq))
+        steps.copy_(t)
     return norm
 
 
@@ -112,16 +108,45 @@ def runs_functional(compile: bool, device: str | torch.device) -> bool:
     return compile or torch.device(device).type != "cpu"
 
 
-_PROGRAMS: dict[Hashable, Any] = {}
+def _structure(batch: Any) -> tuple[TreeSpec, tuple[object, ...]]:
+    """A batch's structure: its pytree and, per leaf, None, a tensor, or the value itself (a Python scalar)."""
+    leaves, spec = tree_flatten(batch)
+    return spec, tuple(Tensor if isinstance(x, Tensor) else x for x in leaves)
+
+
+class _Program:
+    """A step's update function (compiled or not) and the structure of the batch it first ran on.
+
+    A compiled program checks only its tensors' shapes, dtypes and devices before a call
+    (``maybe_compile``), so a batch of another structure — a None where a tensor was, a field more, another
+    Python number — could reach a program traced for the first; it is refused here instead.
+    """
+
+    def __init__(self, fn: Any) -> None:
+        self.fn = fn
+        self.structure: tuple[TreeSpec, tuple[object, ...]] | None = None
+
+    def run(self, *args: Any) -> dict[str, Tensor]:
+        """``fn(*args)``; the last argument is the batch."""
+        structure = _structure(args[-1])
+        if self.structure is None:
+            self.structure = structure
+        elif structure != self.structure:
+            raise ValueError("this step's program was built for batches of another structure; build another step.")
+        out: dict[str, Tensor] = self.fn(*args)
+        return out
+
+
+_PROGRAMS: dict[Hashable, _Program] = {}
 """The (compiled) update programs of steps built with a ``share`` key, by key, ``compile`` and device."""
 
 
-def _program(key: Hashable | None, update: Any, compile: bool, device: str) -> Any:
+def _program(key: Hashable | None, update: Any, compile: bool, device: str) -> _Program:
     """``update`` (compiled for ``device``, if asked), or the program already built for ``key`` there."""
     if key is None:
-        return maybe_compile(update, compile, device)
+        return _Program(maybe_compile(update, compile, device))
     if (key, compile, device) not in _PROGRAMS:
-        _PROGRAMS[key, compile, device] = maybe_compile(update, compile, device)
+        _PROGRAMS[key, compile, device] = _Program(maybe_compile(update, compile, device))
     return _PROGRAMS[key, compile, device]
 
 
@@ -170,23 +195,33 @@ class PopulationStep:
         self.optimizers = list(optimizers)
         group = optimizers[0].param_groups[0]
         hyper = {"betas": group["betas"], "eps": group["eps"], "max_grad_norm": max_grad_norm}
-        template, names, trainable = modules[0], self.names, self.trainable
+        template, names = modules[0], self.names
         if torch.device(device).type != "cpu":  # its buffers (index tables, masks) beside the stacked parameters
             template = copy.deepcopy(template).to(device)
+        # Every member's parameters are one row [P] of a [K, P] tensor (and so are Adam's moments): the
+        # compiled program's inputs are a handful of tensors instead of hundreds, each of which torch.compile
+        # would check on every call, and the clip and Adam are one elementwise pass over the row.
+        self.sizes = sizes = [p.numel() for p in self.members[0]]
+        self.held = torch.cat([torch.full((n,), i in self.trainable) for i, n in enumerate(sizes)]).to(device)
 
-        def member_loss(flat: list[Tensor], batch: tuple[Any, ...]) -> tuple[Tensor, dict[str, Tensor]]:
-            loss, stats = functional_call(template, dict(zip(names, flat)), batch, tie_weights=False)
+        def member_loss(row: Tensor, batch: tuple[Any, ...]) -> tuple[Tensor, dict[str, Tensor]]:
+            views = [x.view(shape) for x, shape in zip(row.split(sizes), shapes)]
+            loss, stats = functional_call(template, dict(zip(names, views)), batch, tie_weights=False)
             return loss, stats
 
         member_grad = grad(member_loss, has_aux=True)
 
         def update(
-            params: list[Tensor], state: list[list[Tensor]], lr: Tensor, active: Tensor, batch: tuple[Any, ...]
+            params: Tensor,
+            state: tuple[Tensor, Tensor, Tensor],
+            lr: Tensor,
+            active: Tensor,
+            held: Tensor,
+            batch: tuple[Any, ...],
         ) -> dict[str, Tensor]:
             dims = tree_map(lambda x: None if x is None else 0, batch)  # None leaves (no BC batch) unbatched
-            grads, stats = vmap(member_grad, in_dims=(0, dims))([p.detach() for p in params], batch)
-            held = [params[i] for i in trainable], [grads[i] for i in trainable]
-            return {**stats, "grad_norm": clip_and_adam(*held, state, lr, active, hyper, all_grads=grads)}
+            grads, stats = vmap(member_grad, in_dims=(0, dims))(params.detach(), batch)
+            return {**stats, "grad_norm": clip_and_adam(params, grads, state, lr, active, held, hyper)}
 
         self.compile, self.modules, self.max_grad_norm = compile, list(modules), max_grad_norm
         self.device = torch.device(device)
@@ -194,9 +229,9 @@ class PopulationStep:
         # Steps built with one ``share`` key run one program, compiled once rather than once per instance (torch.compile
         # guards on the closure, so each new instance would recompile); the key vouches that their modules compute
         # alike, so the first one's module serves as the template of all.
-        key = None if share is None else (share, tuple(self.names), tuple(shapes), tuple(trainable), str(hyper))
+        key = None if share is None else (share, tuple(self.names), tuple(shapes), tuple(self.trainable), str(hyper))
         self._update = _program(key, update, compile, str(self.device))
-        self._stacked: tuple[list[Tensor], list[list[Tensor]]] | None = None
+        self._stacked: tuple[Tensor, tuple[Tensor, Tensor, Tensor]] | None = None
         self._began = False
 
     @property
@@ -205,18 +240,26 @@ class PopulationStep:
         return len(self.members)
 
     def begin(self) -> None:
-        """Stack the members' parameters and Adam state into [K, ...] tensors (the steps update those)."""
+        """Stack the members' parameters and Adam state into [K, P] rows (the steps update those)."""
         self._began = True
         if not self.functional:  # eager steps update each member's own tensors in place
             return
-        dev = self.device
         with torch.no_grad():
-            params = [torch.stack(ps).to(dev) for ps in zip(*self.members)]
-            held = [[ps[i] for i in self.trainable] for ps in self.members]
-            states = [[_adam_state(opt, p) for p in ps] for opt, ps in zip(self.optimizers, held)]
-            n_held = len(self.trainable)
-            state = [[torch.stack([s[i][key] for s in states]).to(dev) for i in range(n_held)] for key in _ADAM_KEYS]
-        self._stacked = (params, state)
+            params = torch.stack([_row(ps) for ps in self.members])
+            exp_avg, exp_avg_sq, steps = [], [], []
+            for opt, ps in zip(self.optimizers, self.members):
+                state = {i: _adam_state(opt, ps[i]) for i in self.trainable}
+                # zeros for a parameter the optimiser does not hold (never written back)
+                exp_avg.append(
+                    _row([state[i]["exp_avg"] if i in state else p.new_zeros(p.shape) for i, p in enumerate(ps)])
+                )
+                exp_avg_sq.append(
+                    _row([state[i]["exp_avg_sq"] if i in state else p.new_zeros(p.shape) for i, p in enumerate(ps)])
+                )
+                steps.append(state[self.trainable[0]]["step"])  # one group, stepped together: one count per member
+            dev = self.device
+            adam = (torch.stack(exp_avg).to(dev), torch.stack(exp_avg_sq).to(dev), torch.stack(steps).to(dev))
+        self._stacked = (params.to(dev), adam)
 
     def end(self) -> None:
         """Write the stacked parameters and Adam state back into the members' modules and optimisers."""
@@ -224,15 +267,19 @@ class PopulationStep:
         self._began = False
         if self._stacked is None:
             return
-        params, state = self._stacked
+        params, (exp_avg, exp_avg_sq, steps) = self._stacked
         with torch.no_grad():
             if self.device.type != "cpu":  # one transfer per tensor back to the members' CPU modules
-                params, state = [p.cpu() for p in params], [[s.cpu() for s in group] for group in state]
+                params, exp_avg, exp_avg_sq, steps = params.cpu(), exp_avg.cpu(), exp_avg_sq.cpu(), steps.cpu()
             for k, (opt, ps) in enumerate(zip(self.optimizers, self.members)):
-                torch._foreach_copy_(list[Tensor](ps), [p[k] for p in params])
-                for key, stacked in zip(_ADAM_KEYS, state):
-                    dst = [opt.state[ps[i]][key] for i in self.trainable]
-                    torch._foreach_copy_(dst, [s[k] for s in stacked])
+                torch._foreach_copy_(list[Tensor](ps), [x.view_as(p) for x, p in zip(params[k].split(self.sizes), ps)])
+                held = [ps[i] for i in self.trainable]
+                for key, rows in (("exp_avg", exp_avg), ("exp_avg_sq", exp_avg_sq)):
+                    parts = rows[k].split(self.sizes)
+                    dst = [opt.state[p][key] for p in held]
+                    torch._foreach_copy_(dst, [parts[i].view_as(ps[i]) for i in self.trainable])
+                for p in held:
+                    opt.state[p]["step"].copy_(steps[k])
         self._stacked = None
 
     def __call__(self, *batch: Any, active: Tensor | None = None) -> dict[str, Tensor]:
@@ -246,10 +293,10 @@ class PopulationStep:
         # The rates as a tensor: a changed ``param_groups`` rate (e.g. set by a sweep) needs no recompile.
         lr = torch.tensor([float(opt.param_groups[0]["lr"]) for opt in self.optimizers], dtype=torch.float32)
         if self.device.type == "cpu":
-            return self._update(params, state, lr, on, batch)
+            return self._update.run(params, state, lr, on, self.held, batch)
         dev = self.device
         batch = tree_map(lambda x: None if x is None else x.to(dev, non_blocking=True), batch)
-        stats = self._update(params, state, lr.to(dev), on.to(dev), batch)
+        stats = self._update.run(params, state, lr.to(dev), on.to(dev), self.held, batch)
         return {k: v.cpu() for k, v in stats.items()}  # the stats join the CPU side (BC carries, the logs)
 
     def _eager(self, batch: tuple[Any, ...], on: Tensor) -> dict[str, Tensor]:
