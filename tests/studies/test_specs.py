@@ -75,6 +75,7 @@ SEEDS = {
         ("reward_std_fc10", 1),
         ("unbiased_local", 6),
         ("unbiased_lr_decay_fc5", 3),
+        ("unbiased_budget_2000", 6),
     ],
 )
 def test_checked_in_specs_validate(tmp_path: Path, name: str, trials: int) -> None:
