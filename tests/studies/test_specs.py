@@ -76,6 +76,7 @@ SEEDS = {
         ("unbiased_local", 6),
         ("unbiased_lr_decay_fc5", 3),
         ("unbiased_budget_2000", 6),
+        ("engine_check_flat", 6),
     ],
 )
 def test_checked_in_specs_validate(tmp_path: Path, name: str, trials: int) -> None:

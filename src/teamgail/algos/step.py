@@ -226,9 +226,9 @@ class PopulationStep:
         self.compile, self.modules, self.max_grad_norm = compile, list(modules), max_grad_norm
         self.device = torch.device(device)
         self.functional = runs_functional(compile, self.device)
-        # Steps built with one ``share`` key run one program, compiled once rather than once per instance (torch.compile
-        # guards on the closure, so each new instance would recompile); the key vouches that their modules compute
-        # alike, so the first one's module serves as the template of all.
+        # Steps built with one ``share`` key run one program, compiled once rather than once per instance (each
+        # instance's ``update`` is a closure of its own, which ``maybe_compile`` compiles as a program of its own); the
+        # key vouches that their modules compute alike, so the first one's module serves as the template of all.
         key = None if share is None else (share, tuple(self.names), tuple(shapes), tuple(self.trainable), str(hyper))
         self._update = _program(key, update, compile, str(self.device))
         self._stacked: tuple[Tensor, tuple[Tensor, Tensor, Tensor]] | None = None
