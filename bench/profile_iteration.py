@@ -41,7 +41,9 @@ def _patch_mode(mode: str) -> None:
     """Make the minibatch step's ``maybe_compile`` use ``torch.compile(mode=mode)``."""
     import teamgail.algos.step as step_mod
 
-    def maybe_compile(fn: Callable[..., Any], enabled: bool) -> Callable[..., Any]:
+    def maybe_compile(fn: Callable[..., Any], enabled: bool, device: str = "cpu") -> Callable[..., Any]:
+        # torch.compile takes a mode or options, not both: the project's options (the C++ wrapper, tensor-only
+        # guards) are left out here, so compare a mode against the default measured the same way.
         return torch.compile(fn, dynamic=False, mode=mode) if enabled else fn
 
     setattr(step_mod, "maybe_compile", maybe_compile)  # noqa: B010 (mypy refuses to type a module's attribute swap)
