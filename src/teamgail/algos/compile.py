@@ -50,19 +50,22 @@ def maybe_compile(fn: F, enabled: bool, device: str = "cpu") -> F:
     That file is a Python extension, so it needs Python's C headers; without them the kernels keep
     the Python wrapper.
 
-    Each call's guards are its tensors' shapes, dtypes and devices only. By default torch.compile also
-    checks, before every call, each attribute of the modules and closure the function read while it was
-    traced — hundreds of checks, about a fifth of an easy minibatch step (docs/performance.md). The
-    caller vouches that those do not change over the program's life: the step functions here close over
-    one loss module and fixed hyperparameters, and take everything that varies (rates, weights, masks)
-    as tensors. Their batch's structure is checked by the caller (``PopulationStep``). So that no other
-    function's compiled program can match these guards, ``fn`` gets a code object of its own (torch.compile
-    keeps its programs per code object, and closures of one function share theirs).
+    Each call's guards are its tensors' shapes, dtypes and devices only. By default torch.compile
+    also checks, before every call, each attribute of the modules and closure the function read
+    while it was traced: hundreds of checks, a fixed cost per call that the easy minibatch step,
+    itself a millisecond or two, notices (docs/performance.md, "The training engine"). The caller
+    vouches that those do not change over the program's life: the step functions here close over
+    one loss module and fixed hyperparameters, and take everything that varies (rates, weights,
+    masks) as tensors. Their batch's structure is checked by the caller (``PopulationStep``). So
+    that no other function's compiled program can match these guards, ``fn`` gets a code object of
+    its own (torch.compile keeps its programs per code object, and closures of one function share
+    theirs).
     """
     if not enabled:
         return fn
     check_compiler()
     own = types.FunctionType(fn.__code__.replace(), fn.__globals__, fn.__name__, fn.__defaults__, fn.__closure__)
+    own.__kwdefaults__ = fn.__kwdefaults__
     options: dict[str, Any] = {"guard_filter_fn": torch.compiler.keep_tensor_guards_unsafe}
     if torch.device(device).type == "cpu" and has_python_headers():
         options["cpp_wrapper"] = True
