@@ -30,6 +30,9 @@ from torch.utils._pytree import TreeSpec, tree_flatten, tree_map
 
 from teamgail.algos.compile import maybe_compile
 
+_MOMENTS = ("exp_avg", "exp_avg_sq")
+"""Adam's two moments, as ``torch.optim.Adam`` names them in its state."""
+
 
 def stack_members(batches: Sequence[Any]) -> Any:
     """The members' batches (equal pytrees of tensors; None leaves stay None) stacked into one [K, ...] pytree."""
@@ -56,6 +59,11 @@ def _adam_state(optimizer: torch.optim.Optimizer, p: nn.Parameter) -> dict[str, 
 def _row(tensors: Sequence[Tensor]) -> Tensor:
     """Tensors flattened and joined into one row [P] (parameter order)."""
     return torch.cat([t.reshape(-1) for t in tensors])
+
+
+def _unrow(row: Tensor, shapes: Sequence[torch.Size]) -> list[Tensor]:
+    """A row [P] back into views of ``shapes`` (the inverse of ``_row``)."""
+    return [x.view(shape) for x, shape in zip(row.split([shape.numel() for shape in shapes]), shapes)]
 
 
 def _held(optimizer: torch.optim.Optimizer) -> set[int]:
@@ -201,11 +209,11 @@ class PopulationStep:
         # Every member's parameters are one row [P] of a [K, P] tensor (and so are Adam's moments): the
         # compiled program's inputs are a handful of tensors instead of hundreds, each of which torch.compile
         # would check on every call, and the clip and Adam are one elementwise pass over the row.
-        self.sizes = sizes = [p.numel() for p in self.members[0]]
-        self.held = torch.cat([torch.full((n,), i in self.trainable) for i, n in enumerate(sizes)]).to(device)
+        self.shapes = shapes
+        self.held = torch.cat([torch.full((s.numel(),), i in self.trainable) for i, s in enumerate(shapes)]).to(device)
 
         def member_loss(row: Tensor, batch: tuple[Any, ...]) -> tuple[Tensor, dict[str, Tensor]]:
-            views = [x.view(shape) for x, shape in zip(row.split(sizes), shapes)]
+            views = _unrow(row, shapes)
             loss, stats = functional_call(template, dict(zip(names, views)), batch, tie_weights=False)
             return loss, stats
 
@@ -246,20 +254,19 @@ class PopulationStep:
             return
         with torch.no_grad():
             params = torch.stack([_row(ps) for ps in self.members])
-            exp_avg, exp_avg_sq, steps = [], [], []
+            moments: dict[str, list[Tensor]] = {key: [] for key in _MOMENTS}
+            steps = []
             for opt, ps in zip(self.optimizers, self.members):
                 state = {i: _adam_state(opt, ps[i]) for i in self.trainable}
-                # zeros for a parameter the optimiser does not hold (never written back)
-                exp_avg.append(
-                    _row([state[i]["exp_avg"] if i in state else p.new_zeros(p.shape) for i, p in enumerate(ps)])
-                )
-                exp_avg_sq.append(
-                    _row([state[i]["exp_avg_sq"] if i in state else p.new_zeros(p.shape) for i, p in enumerate(ps)])
-                )
+                for (
+                    key,
+                    rows,
+                ) in moments.items():  # zeros for a parameter the optimiser does not hold (not written back)
+                    rows.append(_row([state[i][key] if i in state else p.new_zeros(p.shape) for i, p in enumerate(ps)]))
                 steps.append(state[self.trainable[0]]["step"])  # one group, stepped together: one count per member
             dev = self.device
-            adam = (torch.stack(exp_avg).to(dev), torch.stack(exp_avg_sq).to(dev), torch.stack(steps).to(dev))
-        self._stacked = (params.to(dev), adam)
+            exp_avg, exp_avg_sq = (torch.stack(moments[key]).to(dev) for key in _MOMENTS)
+        self._stacked = (params.to(dev), (exp_avg, exp_avg_sq, torch.stack(steps).to(dev)))
 
     def end(self) -> None:
         """Write the stacked parameters and Adam state back into the members' modules and optimisers."""
@@ -272,12 +279,11 @@ class PopulationStep:
             if self.device.type != "cpu":  # one transfer per tensor back to the members' CPU modules
                 params, exp_avg, exp_avg_sq, steps = params.cpu(), exp_avg.cpu(), exp_avg_sq.cpu(), steps.cpu()
             for k, (opt, ps) in enumerate(zip(self.optimizers, self.members)):
-                torch._foreach_copy_(list[Tensor](ps), [x.view_as(p) for x, p in zip(params[k].split(self.sizes), ps)])
+                torch._foreach_copy_(list[Tensor](ps), _unrow(params[k], self.shapes))
                 held = [ps[i] for i in self.trainable]
-                for key, rows in (("exp_avg", exp_avg), ("exp_avg_sq", exp_avg_sq)):
-                    parts = rows[k].split(self.sizes)
-                    dst = [opt.state[p][key] for p in held]
-                    torch._foreach_copy_(dst, [parts[i].view_as(ps[i]) for i in self.trainable])
+                for key, rows in zip(_MOMENTS, (exp_avg, exp_avg_sq)):
+                    parts = _unrow(rows[k], self.shapes)
+                    torch._foreach_copy_([opt.state[p][key] for p in held], [parts[i] for i in self.trainable])
                 for p in held:
                     opt.state[p]["step"].copy_(steps[k])
         self._stacked = None
