@@ -21,7 +21,8 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Hashable, Sequence
-from typing import Any
+from contextlib import AbstractContextManager, nullcontext
+from typing import Any, Literal
 
 import torch
 from torch import Tensor, nn
@@ -29,6 +30,10 @@ from torch.func import functional_call, grad, vmap
 from torch.utils._pytree import TreeSpec, tree_flatten, tree_map
 
 from teamgail.algos.compile import maybe_compile
+
+Precision = Literal["float32", "bfloat16"]
+PRECISIONS: tuple[Precision, ...] = ("float32", "bfloat16")
+"""The dtypes a step's matmuls may run in (``TrainConfig.precision``)."""
 
 _MOMENTS = ("exp_avg", "exp_avg_sq")
 """Adam's two moments, as ``torch.optim.Adam`` names them in its state."""
@@ -149,13 +154,24 @@ _PROGRAMS: dict[Hashable, _Program] = {}
 """The (compiled) update programs of steps built with a ``share`` key, by key, ``compile`` and device."""
 
 
-def _program(key: Hashable | None, update: Any, compile: bool, device: str) -> _Program:
+def _program(key: Hashable | None, update: Any, compile: bool, device: str, precision: Precision) -> _Program:
     """``update`` (compiled for ``device``, if asked), or the program already built for ``key`` there."""
     if key is None:
         return _Program(maybe_compile(update, compile, device))
-    if (key, compile, device) not in _PROGRAMS:
-        _PROGRAMS[key, compile, device] = _Program(maybe_compile(update, compile, device))
-    return _PROGRAMS[key, compile, device]
+    if (key, compile, device, precision) not in _PROGRAMS:
+        _PROGRAMS[key, compile, device, precision] = _Program(maybe_compile(update, compile, device))
+    return _PROGRAMS[key, compile, device, precision]
+
+
+def autocast(device: torch.device, precision: Precision) -> AbstractContextManager[object]:
+    """The context a step's loss runs in: bfloat16 matmuls under ``torch.autocast`` (nothing for float32).
+
+    On a CPU with AVX512-BF16 a bfloat16 GEMM of the medium sizes runs 4–6× faster than a float32 one
+    (bench/gemm_shapes.py); elementwise work and the float32 parameters, gradients and Adam are unchanged.
+    """
+    if precision == "float32":
+        return nullcontext()
+    return torch.autocast(device.type, dtype=torch.bfloat16)
 
 
 class PopulationStep:
@@ -167,7 +183,8 @@ class PopulationStep:
     ``grad_norm``. Each optimiser holds its member's parameters in one group (any others it holds
     are left as Adam leaves parameters without a gradient). Between ``begin()`` and ``end()`` the
     stacked tensors are the parameters (the members' modules are stale); ``compile``:
-    ``torch.compile`` the step (a C++ compiler is needed; the first call compiles for a minute or more).
+    ``torch.compile`` the step (a C++ compiler is needed; the first call compiles for a minute or more);
+    ``precision``: the dtype of the loss's matmuls (``autocast``).
     """
 
     def __init__(
@@ -178,7 +195,10 @@ class PopulationStep:
         compile: bool = False,
         device: str = "cpu",
         share: Hashable | None = None,
+        precision: Precision = "float32",
     ) -> None:
+        if precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}.")
         self.names = [n for n, _ in modules[0].named_parameters()]
         self.members = [[p for _, p in m.named_parameters()] for m in modules]
         shapes = [p.shape for p in self.members[0]]
@@ -212,9 +232,13 @@ class PopulationStep:
         self.shapes = shapes
         self.held = torch.cat([torch.full((s.numel(),), i in self.trainable) for i, s in enumerate(shapes)]).to(device)
 
+        self.device, self.precision = torch.device(device), precision
+        dev = self.device
+
         def member_loss(row: Tensor, batch: tuple[Any, ...]) -> tuple[Tensor, dict[str, Tensor]]:
             views = _unrow(row, shapes)
-            loss, stats = functional_call(template, dict(zip(names, views)), batch, tie_weights=False)
+            with autocast(dev, precision):
+                loss, stats = functional_call(template, dict(zip(names, views)), batch, tie_weights=False)
             return loss, stats
 
         member_grad = grad(member_loss, has_aux=True)
@@ -232,13 +256,12 @@ class PopulationStep:
             return {**stats, "grad_norm": clip_and_adam(params, grads, state, lr, active, held, hyper)}
 
         self.compile, self.modules, self.max_grad_norm = compile, list(modules), max_grad_norm
-        self.device = torch.device(device)
         self.functional = runs_functional(compile, self.device)
         # Steps built with one ``share`` key run one program, compiled once rather than once per instance (each
         # instance's ``update`` is a closure of its own, which ``maybe_compile`` compiles as a program of its own); the
         # key vouches that their modules compute alike, so the first one's module serves as the template of all.
         key = None if share is None else (share, tuple(self.names), tuple(shapes), tuple(self.trainable), str(hyper))
-        self._update = _program(key, update, compile, str(self.device))
+        self._update = _program(key, update, compile, str(self.device), precision)
         self._stacked: tuple[Tensor, tuple[Tensor, Tensor, Tensor]] | None = None
         self._began = False
 
@@ -311,7 +334,8 @@ class PopulationStep:
         (torch.func's wrappers cost more per operation than they save when nothing is compiled)."""
         per: list[dict[str, Tensor]] = []
         for k, (module, params, opt) in enumerate(zip(self.modules, self.members, self.optimizers)):
-            loss, stats = module(*member_slice(batch, k))
+            with autocast(self.device, self.precision):
+                loss, stats = module(*member_slice(batch, k))
             norm = torch.zeros(())
             if on[k]:
                 for p in params:

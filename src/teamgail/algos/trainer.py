@@ -16,7 +16,7 @@ from teamgail.algos.compile import check_compiler
 from teamgail.algos.normalize import ReturnNormalizer
 from teamgail.algos.ppo import ExtraLoss, PPOConfig, PPOObjective, ppo_update, scheduled_lr
 from teamgail.algos.rollout import RolloutBuffer, RolloutCarry, collect_rollout, rollout_length, start_carry
-from teamgail.algos.step import PopulationStep
+from teamgail.algos.step import PopulationStep, Precision
 from teamgail.envs.base import BatchedEnv
 from teamgail.errors import TeamGailError
 from teamgail.nn.critic import CentralCritic
@@ -58,6 +58,8 @@ class Learner:
     """``torch.compile`` the minibatch step (how the run executes, not what it computes; not checkpointed)."""
     device: str = "cpu"
     """Where the minibatch steps run (``cuda``: on the accelerator; the modules stay on the CPU; not checkpointed)."""
+    precision: Precision = "float32"
+    """The dtype of the minibatch steps' matmuls (``step.autocast``; not checkpointed: the run's config holds it)."""
     horizon: int | None = None
     """Iterations planned (the run's budget), which a non-constant ``cfg.lr_schedule`` decays over."""
     _alone: dict[int, Population] = field(default_factory=dict, repr=False)
@@ -150,13 +152,19 @@ class Population:
                 raise TeamGailError(
                     f"the members of a population train on one device, not {first.device} and {lrn.device}."
                 )
+            if lrn.precision != first.precision:
+                raise TeamGailError(
+                    f"the members of a population train in one precision, not {first.precision} and {lrn.precision}."
+                )
         self.members = list(members)
         self.objectives = [
             PPOObjective(m.learner.policy, m.learner.critic, m.learner.cfg, m.hooks.get("extra_loss")) for m in members
         ]
         optimizers = [m.learner.optimizer for m in members]
         try:
-            self.step = PopulationStep(self.objectives, optimizers, first.cfg.max_grad_norm, compile, first.device)
+            self.step = PopulationStep(
+                self.objectives, optimizers, first.cfg.max_grad_norm, compile, first.device, precision=first.precision
+            )
         except ValueError as err:
             raise TeamGailError(f"these runs cannot train as one population: {err}") from None
 
@@ -224,9 +232,11 @@ def make_learner(
     compile: bool = False,
     device: str = "cpu",
     horizon: int | None = None,
+    precision: Precision = "float32",
 ) -> Learner:
     """One Adam over policy + critic + ``extra_modules``; seeded env and sampler; ``compile``: compiled steps;
     ``device``: where the steps run (a torch device the caller has checked, e.g. ``experiment.device``);
+    ``precision``: the dtype of the steps' matmuls;
     ``horizon``: the iterations planned, which a decaying ``cfg.lr_schedule`` needs."""
     rollout_length(cfg.rollout_steps, env.num_envs, cfg.segment_length)  # fail early on a bad shape
     if cfg.lr_schedule != "constant" and (horizon is None or horizon < 1):
@@ -252,6 +262,7 @@ def make_learner(
         generator,
         compile=compile,
         device=device,
+        precision=precision,
         horizon=horizon,
     )
 

@@ -116,6 +116,7 @@ def _learner_and_reverse(cfg: TrainConfig) -> tuple[Learner, nn.Module | None]:
         compile=cfg.compile,
         device=device,
         horizon=cfg.iterations,
+        precision=cfg.precision,
     )
     return learner, reverse
 

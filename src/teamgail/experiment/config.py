@@ -16,6 +16,7 @@ from typing import Literal, cast
 
 from teamgail.algos.ppo import EASY_SEGMENTS, PPOConfig
 from teamgail.algos.rollout import rollout_length
+from teamgail.algos.step import PRECISIONS, Precision
 from teamgail.envs.registry import check_env_id, is_user_env
 from teamgail.errors import TeamGailError
 from teamgail.experiment.config_json import from_dict as from_dict
@@ -169,6 +170,12 @@ class TrainConfig:
     """Where the PPO and discriminator steps run: cpu, cuda (refused without an accelerator), or auto (cuda when
     torch sees one). The simulators, rollouts and evaluations stay on the CPU. Like compile, how a run executes,
     not what it computes: a run may resume on another device (to float rounding, not bit for bit)."""
+    precision: Precision = "float32"
+    """The matmuls of the PPO minibatch steps (policy, critic, reconstruction, BC): float32, or bfloat16 under
+    ``torch.autocast`` (the parameters, gradients, Adam's state, the losses, the rollouts and the discriminator
+    stay float32). bfloat16 takes about half the time of a
+    medium or hard iteration on CPUs with AVX512-BF16 and on GPUs (docs/performance.md); it changes what a run
+    computes beyond float rounding, so a run resumes in its own precision."""
     torch_threads: int = 1
     """torch intra-op threads (1 is fastest for these small models and lets runs share cores)."""
     compile: bool = False
@@ -285,6 +292,8 @@ def validate(cfg: TrainConfig) -> None:
     for name in ("adam_eps", "value_coef", "entropy_coef"):
         if getattr(cfg.ppo, name) < 0:
             raise TeamGailError(f"ppo.{name} must be ≥ 0, got {getattr(cfg.ppo, name)}.")
+    if cfg.precision not in PRECISIONS:
+        raise TeamGailError(f"precision must be one of {', '.join(PRECISIONS)}, got {cfg.precision!r}.")
     if cfg.device not in DEVICES:  # whether it is present is checked when a run starts (check_device)
         raise TeamGailError(f"device must be one of {', '.join(DEVICES)}, got {cfg.device!r}.")
     check_seed(cfg.seed, "seed")

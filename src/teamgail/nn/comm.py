@@ -14,6 +14,7 @@ import torch
 from torch import Tensor, nn
 
 from teamgail.errors import TeamGailError
+from teamgail.nn.attention import attend
 
 COMM_MODES = ("none", "concat", "attention")
 
@@ -69,13 +70,13 @@ class AttentionComm(nn.Module):
         lead = h.shape[:-2]
         q = h.reshape(-1, *h.shape[-2:])
         kv = m.reshape(-1, *m.shape[-2:])
-        a, _ = self.attn(q, kv, kv, need_weights=False, attn_mask=self._mask(hear))
+        a, _ = attend(self.attn, q, kv, kv, self._mask(hear))
         return self.norm(q + torch.relu(a)).reshape(*lead, *h.shape[-2:])
 
     def weights(self, h: Tensor, m: Tensor, hear: Tensor | None = None) -> Tensor:
         """Attention weights [..., N, N] (receiver i over senders j, averaged over heads), for drawing them."""
         q, kv = h.reshape(-1, *h.shape[-2:]), m.reshape(-1, *m.shape[-2:])
-        _, w = self.attn(q, kv, kv, need_weights=True, attn_mask=self._mask(hear))
+        _, w = attend(self.attn, q, kv, kv, self._mask(hear))
         return w.reshape(*h.shape[:-2], h.shape[-2], m.shape[-2])
 
     def _mask(self, hear: Tensor | None) -> Tensor | None:

@@ -75,4 +75,5 @@ class CentralCritic(nn.Module):
             blocks.append(torch.cat([o, onehot], dim=-1).flatten(-2))
         team = torch.cat(blocks, dim=-1)  # [..., sum_j (O_j + A_j)]
         values = [mlp(team[..., getattr(self, f"_idx_{name}")]) for name, mlp in self.mlps.items()]
-        return torch.cat(values, dim=-2).squeeze(-1)
+        # float32 whatever the matmuls ran in (a bfloat16 step's autocast): the value loss needs its precision.
+        return torch.cat(values, dim=-2).squeeze(-1).float()

@@ -239,7 +239,8 @@ class TeamPolicy(nn.Module):
             if c.n_actions < self.n_actions_max:
                 lc = F.pad(lc, (0, self.n_actions_max - c.n_actions), value=MASK_FILL)
             logits.append(lc)
-        return torch.cat(logits, dim=-2), m
+        # float32 whatever the matmuls ran in (a bfloat16 step's autocast): log π and the PPO ratio need its precision.
+        return torch.cat(logits, dim=-2).float(), m.float()
 
     def step(self, obs: dict[str, Tensor], h: Tensor, reset: Tensor, draws: ChannelDraws | None = None) -> StepOut:
         """One whole-team step: obs {class: [B, N_c, O_c]}, h [B, N, H], reset bool [B] (h zeroed first).

@@ -18,6 +18,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from teamgail.errors import TeamGailError
+from teamgail.nn.attention import attend
 from teamgail.nn.policy import init_parameters
 from teamgail.spaces import TeamSpec
 
@@ -74,7 +75,7 @@ class ReverseMLP(nn.Module):
         received = messages[..., self.others, :].flatten(-2)  # [..., N, (N-1)·M], row i lacks m_i
         x = torch.cat([joint.unsqueeze(-2).expand(*joint.shape[:-1], n, joint.shape[-1]), received], dim=-1)
         out = [self.mlps[c.name](x[..., self.spec.class_slices[c.name], :]) for c in self.spec.classes]
-        return torch.cat(out, dim=-2)
+        return torch.cat(out, dim=-2).float()  # float32 under a bfloat16 step's autocast, as the messages
 
 
 class ReverseAttention(nn.Module):
@@ -132,10 +133,10 @@ class ReverseAttention(nn.Module):
         u = self.message_embed(messages) + pos + msg_type  # [..., N, D]
         e2 = e.reshape(-1, n, e.shape[-1])
         tokens = torch.cat([e2, u.reshape(-1, n, u.shape[-1])], dim=1)  # [B', 2N, D]
-        a, _ = self.attn(e2, tokens, tokens, attn_mask=self.mask, need_weights=False)
+        a, _ = attend(self.attn, e2, tokens, tokens, self.mask)
         z = self.norm(e2 + torch.relu(a)).reshape(*lead, n, -1)
         out = [self.heads[c.name](z[..., self.spec.class_slices[c.name], :]) for c in self.spec.classes]
-        return torch.cat(out, dim=-2)
+        return torch.cat(out, dim=-2).float()  # float32 under a bfloat16 step's autocast, as the messages
 
 
 def make_reverse(
