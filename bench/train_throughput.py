@@ -12,6 +12,9 @@ reconstruction, 10,000 expert demo steps; medium adds online BC with λ2 = 10^-0
 the warm-up iteration, whose time is printed separately. ``--device cuda`` (or auto) runs the PPO and
 discriminator steps on the accelerator and adds its peak memory to the population table.
 
+``--precision float32 bfloat16`` times ``ours`` with the minibatch steps' matmuls in each precision
+(``TrainConfig.precision``), one after the other per preset, so the two are measured side by side.
+
 ``--learn-seconds S`` instead runs the ``rl`` learning check for about S seconds: easy preset,
 concat (differentiable) channel, environment reward on pp-5x5, printing the mean steps per
 finished episode (random play ≈ 19.9, expert 8.57, target ≤ 12 at 2M env steps).
@@ -20,6 +23,7 @@ finished episode (random play ≈ 19.9, expert 8.57, target ≤ 12 at 2M env ste
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import statistics
 import time
@@ -31,6 +35,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import torch
 
 from teamgail.algos import Learner, PPOConfig, make_learner, train_iteration
+from teamgail.algos.step import PRECISIONS, Precision
 from teamgail.envs.registry import make_env
 from teamgail.experiment.device import Device, check_device
 from teamgail.nn import CentralCritic, TeamPolicy
@@ -65,7 +70,13 @@ def measure(
 
 
 def measure_ours(
-    preset: str, num_envs: int, iterations: int, seed: int = 0, compile: bool = False, device: Device = "cpu"
+    preset: str,
+    num_envs: int,
+    iterations: int,
+    seed: int = 0,
+    compile: bool = False,
+    device: Device = "cpu",
+    precision: Precision = "float32",
 ) -> dict[str, float]:
     """Like ``measure`` for method ``ours`` (discriminator steps, L_R, and on medium the online BC term)."""
     from teamgail.data.collect import collect_demonstrations
@@ -73,7 +84,8 @@ def measure_ours(
     from teamgail.experiment.config import TrainConfig, resolve
 
     env_id = PRESET_ENVS[preset]
-    cfg = resolve(TrainConfig(env=env_id, method="ours", num_envs=num_envs, seed=seed, compile=compile, device=device))
+    cfg = TrainConfig(env=env_id, method="ours", num_envs=num_envs, seed=seed, compile=compile, device=device)
+    cfg = resolve(dataclasses.replace(cfg, precision=precision))
     demos = collect_demonstrations(env_id, cfg.imitation.demo_steps, seed)
     learner, imitation = build_run(cfg, demos)
     assert imitation is not None
@@ -167,6 +179,9 @@ def main() -> None:
         "--device", choices=["cpu", "cuda", "auto"], default="cpu", help="where the PPO and discriminator steps run"
     )
     parser.add_argument(
+        "--precision", nargs="*", choices=PRECISIONS, default=[], help="time ours in each of these precisions"
+    )
+    parser.add_argument(
         "--population", type=int, nargs="*", default=[], help="time ours as populations of these sizes K instead"
     )
     args = parser.parse_args()
@@ -198,6 +213,21 @@ def main() -> None:
         return
     op_us, gflops = calibrate()
     print(f"machine: {op_us:.1f} µs per tiny tensor op, {gflops:.0f} GFLOP/s single-thread GEMM\n")
+    if args.precision:
+        if args.method != "ours":
+            parser.error("--precision times the method ours; add --method ours")
+        print("| preset | env | E | compile | device | precision | s/iteration | collect | update | warm-up |")
+        print("|---|---|---|---|---|---|---|---|---|---|")
+        for preset in args.presets:
+            for precision in args.precision:
+                r = measure_ours(preset, args.num_envs, args.iterations, 0, args.compile, device, precision)
+                print(
+                    f"| {preset} | {PRESET_ENVS[preset]} | {args.num_envs} | {'yes' if args.compile else 'no'} "
+                    f"| {device} | {precision} | {r['time_iteration']:.3f} | {r['time_collect']:.3f} "
+                    f"| {r['time_update']:.3f} | {r['warmup']:.1f} |",
+                    flush=True,
+                )
+        return
     print("| preset | env | E | compile | device | s/iteration | collect | update | warm-up | target |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for preset in args.presets:

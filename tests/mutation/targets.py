@@ -51,7 +51,7 @@ TARGETS: tuple[Target, ...] = (
     ),
     Target(
         "algos/step.py",
-        ("algos/test_step.py", "algos/test_step_math.py"),
+        ("algos/test_step.py", "algos/test_step_math.py", "algos/test_precision.py"),
         exclude=("PopulationStep.__init__",),  # its argument checks, but not the step it builds:
         include=("PopulationStep.__init__.member_loss", "PopulationStep.__init__.update"),
     ),
@@ -78,7 +78,9 @@ TARGETS: tuple[Target, ...] = (
     ),
     # The discriminator's history: each lag, its episode mask and the tail carried across rollouts.
     Target("discriminators/history.py", ("discriminators/test_history.py",)),
-    Target("nn/comm.py", ("nn/test_comm_math.py",)),
-    Target("nn/policy.py", ("nn/test_gru.py", "nn/test_policy.py")),
-    Target("nn/critic.py", ("nn/test_critic_math.py", "nn/test_critic.py")),
+    Target("nn/comm.py", ("nn/test_comm_math.py", "nn/test_channel.py")),
+    # Multi-head attention from the module's weights, against nn.MultiheadAttention itself.
+    Target("nn/attention.py", ("nn/test_attention.py", "nn/test_comm_math.py")),
+    Target("nn/policy.py", ("nn/test_gru.py", "nn/test_policy.py", "algos/test_precision.py")),
+    Target("nn/critic.py", ("nn/test_critic_math.py", "nn/test_critic.py", "algos/test_precision.py")),
 )

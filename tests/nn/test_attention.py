@@ -9,18 +9,18 @@ from torch import nn
 from teamgail.nn.attention import attend
 
 
-def _module(embed: int, kdim: int, seed: int) -> nn.MultiheadAttention:
+def _module(embed: int, kdim: int, seed: int, bias: bool = True) -> nn.MultiheadAttention:
     torch.manual_seed(seed)
-    attn = nn.MultiheadAttention(embed, 2, kdim=kdim, vdim=kdim, batch_first=True)
+    attn = nn.MultiheadAttention(embed, 2, bias=bias, kdim=kdim, vdim=kdim, batch_first=True)
     with torch.no_grad():
         for p in attn.parameters():  # non-zero biases, so a dropped bias fails
             p.normal_(0.0, 0.5)
     return attn
 
 
-@pytest.mark.parametrize("kdim", [8, 5])  # one packed in_proj_weight; separate q/k/v weights
-def test_equals_the_module_with_and_without_an_additive_mask(kdim: int) -> None:
-    attn = _module(8, kdim, 0)
+@pytest.mark.parametrize(("kdim", "bias"), [(8, True), (5, True), (8, False)])  # packed or separate q/k/v weights
+def test_equals_the_module_with_and_without_an_additive_mask(kdim: int, bias: bool) -> None:
+    attn = _module(8, kdim, 0, bias)
     q, kv = torch.randn(7, 4, 8), torch.randn(7, 4, kdim)
     mask = (torch.rand(7 * 2, 4, 4) < 0.4).float() * -1e9  # [B·heads, Nq, Nk], as AttentionComm builds it
     mask[:, torch.arange(4), torch.arange(4)] = 0.0
@@ -47,5 +47,12 @@ def test_equals_the_module_with_a_boolean_mask_and_passes_the_same_gradient() ->
 def test_refuses_what_it_does_not_implement() -> None:
     with pytest.raises(ValueError, match="without dropout"):
         attend(nn.MultiheadAttention(4, 2, dropout=0.1, batch_first=True), *[torch.randn(2, 3, 4)] * 3)
-    with pytest.raises(ValueError, match="batch-first"):
-        attend(nn.MultiheadAttention(4, 2), *[torch.randn(2, 3, 4)] * 3)
+    for module in (
+        nn.MultiheadAttention(4, 2),  # sequence-first
+        nn.MultiheadAttention(4, 2, add_bias_kv=True, batch_first=True),
+        nn.MultiheadAttention(4, 2, add_zero_attn=True, batch_first=True),
+    ):
+        with pytest.raises(ValueError, match="batch-first"):
+            attend(module, *[torch.randn(2, 3, 4)] * 3)
+    fine = nn.MultiheadAttention(4, 2, batch_first=True)
+    assert attend(fine, *[torch.randn(2, 3, 4)] * 3)[0].shape == (2, 3, 4)

@@ -40,8 +40,12 @@ def _randomised(comm: AttentionComm, seed: int) -> AttentionComm:
     return comm
 
 
-def _reference(comm: AttentionComm, h: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
-    """z_i = LayerNorm(h_i + ReLU(W_o [head_1; ...] + b_o)), head = Σ_j softmax_j(q_i·k_j/√d) v_j, agent by agent."""
+def _reference(
+    comm: AttentionComm, h: torch.Tensor, m: torch.Tensor, hear: torch.Tensor | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """z_i = LayerNorm(h_i + ReLU(W_o [head_1; ...] + b_o)), head = Σ_j softmax_j(q_i·k_j/√d) v_j, agent by agent,
+    the softmax over the senders i hears (``hear`` [N, N], receiver i, sender j); and the weights [N, N] averaged
+    over the heads."""
     attn, heads = comm.attn, comm.attn.num_heads
     hidden = h.shape[-1]
     d = hidden // heads
@@ -53,19 +57,22 @@ def _reference(comm: AttentionComm, h: torch.Tensor, m: torch.Tensor) -> torch.T
     n = h.shape[0]
     keys = [w_k @ m[j] + b_k for j in range(n)]
     values = [w_v @ m[j] + b_v for j in range(n)]
-    out = []
+    out, mean_weights = [], []
     for i in range(n):
         q = w_q @ h[i] + b_q
-        per_head = []
+        per_head, head_weights = [], []
         for k in range(heads):
             part = slice(k * d, (k + 1) * d)
-            scores = torch.stack([q[part] @ keys[j][part] / math.sqrt(d) for j in range(n)])
+            heard = [j for j in range(n) if hear is None or hear[i, j]]
+            scores = torch.stack([q[part] @ keys[j][part] / math.sqrt(d) for j in heard])
             weights = torch.softmax(scores, 0)
-            per_head.append(sum(weights[j] * values[j][part] for j in range(n)))
+            per_head.append(sum(w * values[j][part] for w, j in zip(weights, heard)))
+            head_weights.append(torch.zeros(n).index_copy(0, torch.tensor(heard), weights))
         a = attn.out_proj.weight @ torch.cat(per_head) + attn.out_proj.bias
         x = h[i] + torch.relu(a)
         out.append(F.layer_norm(x, (hidden,), comm.norm.weight, comm.norm.bias, comm.norm.eps))
-    return torch.stack(out)
+        mean_weights.append(torch.stack(head_weights).mean(0))
+    return torch.stack(out), torch.stack(mean_weights)
 
 
 @pytest.mark.parametrize("message_dim", [6, 3])  # m = h (packed projections) and projected messages
@@ -77,7 +84,24 @@ def test_attention_equals_the_agent_by_agent_reference(message_dim: int) -> None
     assert z.shape == (2, 3, n, 6) and comm.out_dim == 6
     for b in range(2):
         for t in range(3):
-            torch.testing.assert_close(z[b, t], _reference(comm, h[b, t], m[b, t]), rtol=1e-4, atol=1e-5)
+            torch.testing.assert_close(z[b, t], _reference(comm, h[b, t], m[b, t])[0], rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.parametrize("message_dim", [6, 3])
+def test_attention_and_its_weights_with_a_hear_mask_equal_the_reference(message_dim: int) -> None:
+    comm = _randomised(AttentionComm(6, message_dim, heads=2), 10)
+    n = 4
+    h, m = _randn(2, 3, n, 6, seed=11), _randn(2, 3, n, message_dim, seed=12)
+    hear = _randn(2, 3, n, n, seed=13) > 0.0
+    hear[..., torch.arange(n), torch.arange(n)] = True  # everyone hears itself (the channel's rule)
+    z, w = comm(h, m, hear), comm.weights(h, m, hear)
+    assert w.shape == (2, 3, n, n)
+    for b in range(2):
+        for t in range(3):
+            want_z, want_w = _reference(comm, h[b, t], m[b, t], hear[b, t])
+            torch.testing.assert_close(z[b, t], want_z, rtol=1e-4, atol=1e-5)
+            torch.testing.assert_close(w[b, t], want_w, rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(comm.weights(h, m)[0, 0], _reference(comm, h[0, 0], m[0, 0])[1], rtol=1e-4, atol=1e-5)
 
 
 def test_attention_routes_each_agents_output_to_that_agent() -> None:

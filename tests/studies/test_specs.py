@@ -77,6 +77,7 @@ SEEDS = {
         ("unbiased_lr_decay_fc5", 3),
         ("unbiased_budget_2000", 6),
         ("engine_check_flat", 6),
+        ("precision_check", 6),
     ],
 )
 def test_checked_in_specs_validate(tmp_path: Path, name: str, trials: int) -> None:

@@ -166,7 +166,7 @@ def _program(key: Hashable | None, update: Any, compile: bool, device: str, prec
 def autocast(device: torch.device, precision: Precision) -> AbstractContextManager[object]:
     """The context a step's loss runs in: bfloat16 matmuls under ``torch.autocast`` (nothing for float32).
 
-    On a CPU with AVX512-BF16 a bfloat16 GEMM of the medium sizes runs 4–6× faster than a float32 one
+    On a CPU with AVX512-BF16 a bfloat16 GEMM of the medium sizes runs 4–7× faster than a float32 one
     (bench/gemm_shapes.py); elementwise work and the float32 parameters, gradients and Adam are unchanged.
     """
     if precision == "float32":

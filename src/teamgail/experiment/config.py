@@ -173,8 +173,8 @@ class TrainConfig:
     precision: Precision = "float32"
     """The matmuls of the PPO minibatch steps (policy, critic, reconstruction, BC): float32, or bfloat16 under
     ``torch.autocast`` (the parameters, gradients, Adam's state, the losses, the rollouts and the discriminator
-    stay float32). bfloat16 takes about half the time of a
-    medium or hard iteration on CPUs with AVX512-BF16 and on GPUs (docs/performance.md); it changes what a run
+    stay float32). bfloat16 takes half the time of a medium iteration and a third of a hard one on a CPU with
+    AVX512-BF16, and none off an easy one (docs/performance.md); it changes what a run
     computes beyond float rounding, so a run resumes in its own precision."""
     torch_threads: int = 1
     """torch intra-op threads (1 is fastest for these small models and lets runs share cores)."""

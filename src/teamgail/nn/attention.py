@@ -1,12 +1,13 @@
 """Multi-head attention over a team's few agents, written as plain matmuls on an ``nn.MultiheadAttention``'s weights.
 
 ``nn.MultiheadAttention`` hands the product to ``scaled_dot_product_attention``, which on a CPU picks a
-flash-attention kernel tiled for long sequences. Over a team the sequences are 2–12 tokens long and
-the batch is thousands of team-steps: there its backward took a third of a medium PPO iteration
-(docs/performance.md), and it has no ``vmap`` batching rule, so a population step looped over
-its members. Three small batched matmuls and a softmax compute the same attention, and
-``torch.compile`` fuses them with what is around them. The module stays the parameter container,
-so checkpoints and initialisation are unchanged.
+flash-attention kernel tiled for long sequences. Over a team the sequences are 3–20 tokens long and
+the batch is thousands of team-steps: in a bfloat16 medium iteration that kernel took more than a
+third of the time (``bench/profile_kernels.py``, docs/performance.md), and it has no
+``vmap`` batching rule, so a population step falls back to a loop over its members. Three small
+batched matmuls and a softmax compute the same attention, which ``torch.compile`` fuses with what
+is around it. The module stays the parameter container, so checkpoints and initialisation are
+unchanged.
 """
 
 from __future__ import annotations
