@@ -86,3 +86,16 @@ def test_a_precision_is_checked_and_a_population_trains_in_one() -> None:
         members.append(Member(learner, imitation.hooks()))
     with pytest.raises(TeamGailError, match="one precision, not float32 and bfloat16"):
         Population(members)
+
+
+def test_the_autocast_names_bfloat16_whatever_the_default_autocast_dtype() -> None:
+    # On a GPU autocast defaults to float16; the step must ask for bfloat16 itself, not rely on the CPU's default.
+    before = torch.get_autocast_dtype("cpu")
+    torch.set_autocast_dtype("cpu", torch.float16)
+    try:
+        with step_mod.autocast(torch.device("cpu"), "bfloat16"):
+            assert torch.get_autocast_dtype("cpu") == torch.bfloat16 and torch.is_autocast_enabled("cpu")
+        with step_mod.autocast(torch.device("cpu"), "float32"):
+            assert not torch.is_autocast_enabled("cpu")
+    finally:
+        torch.set_autocast_dtype("cpu", before)

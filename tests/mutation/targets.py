@@ -81,6 +81,6 @@ TARGETS: tuple[Target, ...] = (
     Target("nn/comm.py", ("nn/test_comm_math.py", "nn/test_channel.py")),
     # Multi-head attention from the module's weights, against nn.MultiheadAttention itself.
     Target("nn/attention.py", ("nn/test_attention.py", "nn/test_comm_math.py")),
-    Target("nn/policy.py", ("nn/test_gru.py", "nn/test_policy.py", "algos/test_precision.py")),
+    Target("nn/policy.py", ("nn/test_gru.py", "nn/test_policy.py", "nn/test_channel.py", "algos/test_precision.py")),
     Target("nn/critic.py", ("nn/test_critic_math.py", "nn/test_critic.py", "algos/test_precision.py")),
 )

@@ -102,6 +102,9 @@ def test_attention_and_its_weights_with_a_hear_mask_equal_the_reference(message_
             torch.testing.assert_close(z[b, t], want_z, rtol=1e-4, atol=1e-5)
             torch.testing.assert_close(w[b, t], want_w, rtol=1e-4, atol=1e-5)
     torch.testing.assert_close(comm.weights(h, m)[0, 0], _reference(comm, h[0, 0], m[0, 0])[1], rtol=1e-4, atol=1e-5)
+    # One leading dimension [B, N, ·] as well as two: the leading shape is restored, whatever its length.
+    torch.testing.assert_close(comm(h[0], m[0], hear[0]), z[0])
+    torch.testing.assert_close(comm.weights(h[0], m[0], hear[0]), w[0])
 
 
 def test_attention_routes_each_agents_output_to_that_agent() -> None:

@@ -174,8 +174,9 @@ class TrainConfig:
     """The matmuls of the PPO minibatch steps (policy, critic, reconstruction, BC): float32, or bfloat16 under
     ``torch.autocast`` (the parameters, gradients, Adam's state, the losses, the rollouts and the discriminator
     stay float32). bfloat16 takes half the time of a medium iteration and a third of a hard one on a CPU with
-    AVX512-BF16, and none off an easy one (docs/performance.md); it changes what a run
-    computes beyond float rounding, so a run resumes in its own precision."""
+    AVX512-BF16, and saves nothing on an easy one (docs/performance.md). It changes what a run computes beyond
+    float rounding (the rollouts act in float32, so before an update the PPO ratio is 1 only to bfloat16
+    rounding); a run resumes in the precision its config names."""
     torch_threads: int = 1
     """torch intra-op threads (1 is fastest for these small models and lets runs share cores)."""
     compile: bool = False
