@@ -23,7 +23,6 @@ finished episode (random play ≈ 19.9, expert 8.57, target ≤ 12 at 2M env ste
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import os
 import statistics
 import time
@@ -84,8 +83,10 @@ def measure_ours(
     from teamgail.experiment.config import TrainConfig, resolve
 
     env_id = PRESET_ENVS[preset]
-    cfg = TrainConfig(env=env_id, method="ours", num_envs=num_envs, seed=seed, compile=compile, device=device)
-    cfg = resolve(dataclasses.replace(cfg, precision=precision))
+    cfg = TrainConfig(
+        env=env_id, method="ours", num_envs=num_envs, seed=seed, compile=compile, device=device, precision=precision
+    )
+    cfg = resolve(cfg)
     demos = collect_demonstrations(env_id, cfg.imitation.demo_steps, seed)
     learner, imitation = build_run(cfg, demos)
     assert imitation is not None

@@ -154,13 +154,13 @@ _PROGRAMS: dict[Hashable, _Program] = {}
 """The (compiled) update programs of steps built with a ``share`` key, by key, ``compile`` and device."""
 
 
-def _program(key: Hashable | None, update: Any, compile: bool, device: str, precision: Precision) -> _Program:
+def _program(key: Hashable | None, update: Any, compile: bool, device: str) -> _Program:
     """``update`` (compiled for ``device``, if asked), or the program already built for ``key`` there."""
     if key is None:
         return _Program(maybe_compile(update, compile, device))
-    if (key, compile, device, precision) not in _PROGRAMS:
-        _PROGRAMS[key, compile, device, precision] = _Program(maybe_compile(update, compile, device))
-    return _PROGRAMS[key, compile, device, precision]
+    if (key, compile, device) not in _PROGRAMS:
+        _PROGRAMS[key, compile, device] = _Program(maybe_compile(update, compile, device))
+    return _PROGRAMS[key, compile, device]
 
 
 def autocast(device: torch.device, precision: Precision) -> AbstractContextManager[object]:
@@ -260,8 +260,8 @@ class PopulationStep:
         # Steps built with one ``share`` key run one program, compiled once rather than once per instance (each
         # instance's ``update`` is a closure of its own, which ``maybe_compile`` compiles as a program of its own); the
         # key vouches that their modules compute alike, so the first one's module serves as the template of all.
-        key = None if share is None else (share, tuple(self.names), tuple(shapes), tuple(self.trainable), str(hyper))
-        self._update = _program(key, update, compile, str(self.device), precision)
+        key = (share, tuple(self.names), tuple(shapes), tuple(self.trainable), str(hyper), precision)
+        self._update = _program(None if share is None else key, update, compile, str(self.device))
         self._stacked: tuple[Tensor, tuple[Tensor, Tensor, Tensor]] | None = None
         self._began = False
 
@@ -281,10 +281,8 @@ class PopulationStep:
             steps = []
             for opt, ps in zip(self.optimizers, self.members):
                 state = {i: _adam_state(opt, ps[i]) for i in self.trainable}
-                for (
-                    key,
-                    rows,
-                ) in moments.items():  # zeros for a parameter the optimiser does not hold (not written back)
+                # zeros for a parameter the optimiser does not hold (not written back)
+                for key, rows in moments.items():
                     rows.append(_row([state[i][key] if i in state else p.new_zeros(p.shape) for i, p in enumerate(ps)]))
                 steps.append(state[self.trainable[0]]["step"])  # one group, stepped together: one count per member
             dev = self.device
